@@ -1,0 +1,1 @@
+"""Sub-commands of the ``slim`` CLI, one module per family."""
