@@ -1,0 +1,82 @@
+"""Operational space control (Khatib 1987), batched over worlds.
+
+For each world, with arm Jacobian J (6x7) at the tool centre point, joint-space mass
+matrix M (7x7) and task-space inertia Lambda = (J M^-1 J^T)^-1:
+
+    F   = Lambda (Kp e + Kd (v_ref - J qdot))             task-space PD on the pose error e
+    tau = J^T F + (I - J^T Jbar^T) M (Kp_n (q0 - q) - Kd_n qdot)   + posture in the null space
+
+with Jbar = M^-1 J^T Lambda, the dynamically consistent inverse, so the posture term
+never disturbs the tool. The reference twist v_ref is the commanded delta spread over
+the control step, so a held action moves the tool by that delta each step instead of
+lagging behind a goal that a pure PD would chase. Gravity is compensated by MuJoCo itself (body ``gravcomp``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class OscGains:
+    """Stiffnesses of the controller; dampings are critical (2 sqrt(k)) on the decoupled dynamics."""
+
+    position: float = 150.0
+    """task-space stiffness on position error (1/s^2 after decoupling by Lambda)."""
+    orientation: float = 150.0
+    """task-space stiffness on orientation error."""
+    posture: float = 10.0
+    """null-space stiffness pulling the arm toward its start posture."""
+    singularity_damping: float = 1e-4
+    """added to J M^-1 J^T before inversion, keeping Lambda finite near singular poses."""
+
+    def __post_init__(self) -> None:
+        if min(self.position, self.orientation, self.posture) <= 0:
+            raise ValueError("OSC stiffnesses must be positive")
+
+
+def rotation_from_axis_angle(v: np.ndarray) -> np.ndarray:
+    """(N, 3) rotation vectors -> (N, 3, 3) matrices (Rodrigues' formula)."""
+    angle = np.linalg.norm(v, axis=-1)
+    axis = v / np.maximum(angle, 1e-12)[:, None]
+    x, y, z = axis.T
+    zero = np.zeros_like(x)
+    k = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
+    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
+    return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+def orientation_error(goal: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """(N, 3) world-frame rotation error taking ``current`` (N,3,3) toward ``goal``.
+
+    0.5 * sum_i current_i x goal_i over the frames' axes: equals sin(angle) * axis, the
+    usual small-angle pose error, exact in direction for any angle below pi.
+    """
+    return 0.5 * np.cross(current.transpose(0, 2, 1), goal.transpose(0, 2, 1)).sum(axis=1)
+
+
+def osc_torques(
+    jacobian: np.ndarray,
+    mass: np.ndarray,
+    qpos: np.ndarray,
+    qvel: np.ndarray,
+    pose_error: np.ndarray,
+    reference_twist: np.ndarray,
+    posture: np.ndarray,
+    gains: OscGains,
+) -> np.ndarray:
+    """Joint torques (N, 7) from J (N,6,7), M (N,7,7), q, qdot (N,7), pose error and reference twist (N,6)."""
+    kp = np.array([gains.position] * 3 + [gains.orientation] * 3)
+    kd = 2.0 * np.sqrt(kp)
+    mass_inv = np.linalg.inv(mass)
+    jt = jacobian.transpose(0, 2, 1)
+    lam = np.linalg.inv(jacobian @ mass_inv @ jt + gains.singularity_damping * np.eye(6))
+    twist = np.einsum("nij,nj->ni", jacobian, qvel)
+    force = np.einsum("nij,nj->ni", lam, kp * pose_error + kd * (reference_twist - twist))
+    jbar = mass_inv @ jt @ lam
+    null_projector = np.eye(7) - jt @ jbar.transpose(0, 2, 1)
+    posture_acc = gains.posture * (posture - qpos) - 2.0 * np.sqrt(gains.posture) * qvel
+    tau_posture = np.einsum("nij,nj->ni", mass, posture_acc)
+    return np.einsum("nij,nj->ni", jt, force) + np.einsum("nij,nj->ni", null_projector, tau_posture)

@@ -1,0 +1,393 @@
+"""The batched Panda tabletop world: N MuJoCo simulations stepped together.
+
+Physics runs in C on MuJoCo's batch thread pool (``mujoco.batch.Batch``); everything
+the controller needs (site pose, joint axes and anchors, the mass matrix) is read
+from bound arrays, so the operational space controller is a handful of batched numpy
+operations for all N worlds at once. Autoreset is Gymnasium's SAME_STEP mode: a world
+whose episode ends is reset inside ``step``, which returns the new episode's first
+observation in ``obs`` and the last one of the old episode in ``final_obs``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
+from slim_core.rewards import reach_reward
+from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
+from slim_core.world import model as panda
+from slim_core.world.osc import OscGains, osc_torques, orientation_error, rotation_from_axis_angle
+from slim_core.world.rotations import mat_to_quat, quat_to_mat, random_rotations
+
+_STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
+_SELF_COLLISION_SENSOR = '<sensor><contact name="self_collision" subtree1="panda_link0" subtree2="panda_link0" data="found"/></sensor>'
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything that defines the world. Defaults follow the paper's setup."""
+
+    n_cubes: int = 1
+    """cubes on the table: 1 for skill learning, 3 for rearrangement."""
+    control_hz: float = 20.0
+    """policy/control rate. 20 Hz is the usual rate for learned Panda skills: slow enough
+    that one action visibly moves the arm, fast enough for contact-rich pushing."""
+    physics_dt: float = 0.002
+    """MuJoCo time step (s): 2 ms keeps finger-cube contacts stable with the implicitfast integrator."""
+    osc_substeps: int = 5
+    """physics steps between operational-space torque updates (5 x 2 ms = 100 Hz torque loop;
+    torques are held in between)."""
+    episode_steps: int = 200
+    """control steps per episode (time limit: truncation, bootstrapped by learners)."""
+    max_delta_pos: float = 0.03
+    """tool displacement commanded by |a_arm_pos| = 1 in one control step (m): 0.6 m/s at 20 Hz."""
+    max_delta_rot: float = 0.1
+    """tool rotation commanded by |a_arm_rot| = 1 in one control step (rad): 2 rad/s at 20 Hz."""
+    gains: OscGains = field(default_factory=OscGains)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    reach_eps: float = 0.01
+    """epsilon of r_reach = 1 / (d^2 + eps): caps the reward at 1/eps."""
+    cube_area_center: tuple[float, float] = (0.5, 0.0)
+    """centre of the square where cubes start (m, world x, y)."""
+    cube_area_size: float = 0.24
+    """side of that square (m): the paper's 24 x 24 cm."""
+    terminate_on_object_off_table: bool = True
+    """end the episode (not bootstrapped) when a cube leaves the table."""
+
+    def __post_init__(self) -> None:
+        if self.substeps_per_control % self.osc_substeps:
+            raise ValueError(
+                f"physics steps per control step ({self.substeps_per_control}) must be a multiple of osc_substeps ({self.osc_substeps})"
+            )
+        if self.episode_steps < 1:
+            raise ValueError("episode_steps must be >= 1")
+        if self.max_delta_pos <= 0 or self.max_delta_rot <= 0:
+            raise ValueError("max deltas must be positive")
+
+    @property
+    def substeps_per_control(self) -> int:
+        n = round(1.0 / (self.control_hz * self.physics_dt))
+        if n < 1 or abs(n * self.physics_dt * self.control_hz - 1.0) > 1e-6:
+            raise ValueError(
+                f"1/control_hz must be a whole number of physics steps: control_hz={self.control_hz}, physics_dt={self.physics_dt}"
+            )
+        return n
+
+    @property
+    def control_dt(self) -> float:
+        return self.substeps_per_control * self.physics_dt
+
+
+@dataclass
+class StepResult:
+    """What one control step of N worlds returns. Shapes are (N, ...)."""
+
+    obs: np.ndarray
+    """(N, 42) observation after the step; for worlds that were reset, the new episode's first."""
+    reach_reward: np.ndarray
+    """(N,) r_reach of the state the action led to."""
+    unsafe: np.ndarray
+    """(N,) bool, I(s') of the state the action led to (r_safety = -unsafe)."""
+    constraints: dict[str, np.ndarray]
+    """constraint name -> (N,) bool, which constraints fired in that state."""
+    terminated: np.ndarray
+    """(N,) bool, the episode ended (a cube fell off the table): do not bootstrap."""
+    truncated: np.ndarray
+    """(N,) bool, the time limit cut the episode: bootstrap from final_obs."""
+    final_obs: np.ndarray
+    """(N, 42) the state the action led to, before any reset (== obs where not done)."""
+    object_off_table: np.ndarray
+    """(N,) bool, some cube left the table in this step."""
+    episode_step: np.ndarray
+    """(N,) int, control steps taken in the episode that this step belonged to (1..episode_steps)."""
+
+
+class PandaWorld:
+    """N Panda tabletop worlds stepped together.
+
+    ``reset()`` -> (N, 42); ``step(actions (N, 7))`` -> ``StepResult``. Deterministic:
+    each world draws its resets from its own random stream, spawned from ``seed``, so
+    the same seed and actions give bitwise the same states for any thread count.
+    """
+
+    def __init__(self, config: WorldConfig = WorldConfig(), n_envs: int = 1, seed: int = 0, n_threads: int = 0) -> None:
+        if n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        self.config = config
+        self.n_envs = n_envs
+        self.n_threads = n_threads or min(2, n_envs)
+        spec = panda.SceneSpec(n_cubes=config.n_cubes, physics_dt=config.physics_dt)
+        self.model = mujoco.MjModel.from_xml_string(panda.scene_xml(spec).replace("</mujoco>", _SELF_COLLISION_SENSOR + "</mujoco>"))
+        self._batch = mjbatch.Batch(self.model, nsim=n_envs, nthread=self.n_threads, persistent=True)
+        self.safety = SafetyChecker(config.safety)
+        self._lookup_ids()
+        self._bind()
+        self._seed(seed)
+        self._episode_step = np.zeros(n_envs, dtype=np.int64)
+        self._active = np.zeros(n_envs, dtype=np.int64)
+        self._gripper_target = np.full(n_envs, panda.FINGER_STROKE)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def _lookup_ids(self) -> None:
+        m = self.model
+        jid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        self.joint_names = panda.ARM_JOINTS + panda.FINGER_JOINTS
+        self._arm_jnt = np.array([jid(j) for j in panda.ARM_JOINTS])
+        self._arm_qpos = m.jnt_qposadr[self._arm_jnt]
+        self._arm_dof = m.jnt_dofadr[self._arm_jnt]
+        fingers = np.array([jid(j) for j in panda.FINGER_JOINTS])
+        self._finger_qpos = m.jnt_qposadr[fingers]
+        self._finger_dof = m.jnt_dofadr[fingers]
+        cubes = np.array([jid(f"cube{k}_joint") for k in range(self.config.n_cubes)])
+        self._cube_qpos = m.jnt_qposadr[cubes]  # 7 each: pos + quat
+        self._cube_dof = m.jnt_dofadr[cubes]  # 6 each: world linear, body-frame angular
+        self._cube_body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"cube{k}") for k in range(self.config.n_cubes)])
+        self._tcp = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
+        self._arm_actuators = np.arange(7)
+        self._finger_actuators = np.arange(7, 9)
+        # Dense arm block of the mass matrix gathered from MuJoCo's compressed M:
+        # fill M with 1..nC, let mj_fullM place them, read back where each entry lands.
+        data = mujoco.MjData(m)
+        data.M[:] = np.arange(1, data.M.size + 1)
+        dense = np.zeros((m.nv, m.nv))
+        mujoco.mj_fullM(m, data, dense)
+        arm_block = dense[np.ix_(self._arm_dof, self._arm_dof)].astype(np.int64)
+        if np.any(arm_block == 0):
+            raise RuntimeError("arm mass-matrix block is not dense: unexpected kinematic tree")
+        self._mass_gather = arm_block - 1
+
+    def _bind(self) -> None:
+        b = self._batch
+        self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
+        self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
+        self._xaxis, self._xanchor = b.bind("xaxis"), b.bind("xanchor")
+        self._xmat = b.bind("xmat")
+        self._mass = b.bind("M")
+        self._sensordata = b.bind("sensordata")
+
+    def _seed(self, seed: int | None) -> None:
+        streams = np.random.SeedSequence(seed).spawn(self.n_envs)
+        self._rngs = [np.random.default_rng(s) for s in streams]
+
+    # ------------------------------------------------------------------ public API
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Reset every world; with ``seed``, reseed their random streams first. -> (N, 42)."""
+        if seed is not None:
+            self._seed(seed)
+        self.reset_envs(np.arange(self.n_envs))
+        return self.observe()
+
+    def reset_envs(self, ids: np.ndarray, seed: int | None = None) -> None:
+        """Reset the worlds ``ids``: fixed arm pose, open gripper, random cube poses."""
+        ids = np.asarray(ids, dtype=np.int64)
+        if ids.size == 0:
+            return
+        if seed is not None:
+            for i, s in zip(ids, np.random.SeedSequence(seed).spawn(len(ids))):
+                self._rngs[i] = np.random.default_rng(s)
+        self._batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE.value)
+        self._qpos[np.ix_(ids, self._arm_qpos)] = panda.READY_POSE
+        self._qpos[np.ix_(ids, self._finger_qpos)] = panda.FINGER_STROKE
+        for i in ids:
+            poses = sample_cube_poses(self._rngs[i], self.config.n_cubes, self.config.cube_area_center, self.config.cube_area_size)
+            for k, adr in enumerate(self._cube_qpos):
+                self._qpos[i, adr : adr + 7] = poses[k]
+        self._qvel[ids] = 0.0
+        self._ctrl[ids] = 0.0
+        self._ctrl[np.ix_(ids, self._finger_actuators)] = panda.FINGER_STROKE
+        self._gripper_target[ids] = panda.FINGER_STROKE
+        self._episode_step[ids] = 0
+        self._batch.forward(ids, stage=_STAGE_VEL)
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        """Apply one action per world for one control step. actions: (N, 7), see ``ACTION``.
+
+        Values outside [-1, 1] are clipped. NaN/Inf or a wrong shape raise ValueError
+        before anything changes.
+        """
+        actions = self._validated(actions)
+        cfg = self.config
+        # Goal pose for this control step: current pose moved by the scaled delta.
+        pos, rot = self._tcp_pose()
+        delta = np.concatenate([cfg.max_delta_pos * actions[:, ACTION["arm_pos"]], cfg.max_delta_rot * actions[:, ACTION["arm_rot"]]], axis=1)
+        goal_pos = pos + delta[:, :3]
+        goal_rot = rotation_from_axis_angle(delta[:, 3:]) @ rot
+        reference_twist = delta / cfg.control_dt
+        self._gripper_target = np.where(actions[:, ACTION["gripper"]][:, 0] > 0.0, 0.0, panda.FINGER_STROKE)
+        finger_step = panda.FINGER_SPEED * cfg.osc_substeps * cfg.physics_dt
+        for _ in range(cfg.substeps_per_control // cfg.osc_substeps):
+            self._apply_osc(goal_pos, goal_rot, reference_twist)
+            fingers = self._ctrl[:, self._finger_actuators]
+            fingers += np.clip(self._gripper_target[:, None] - fingers, -finger_step, finger_step)
+            self._ctrl[:, self._finger_actuators] = fingers
+            self._batch.step(nstep=cfg.osc_substeps, stage=_STAGE_VEL)
+        self._episode_step += 1
+
+        final_obs = self.observe()
+        constraints = self.safety.evaluate(final_obs, self._sensordata[:, 0] > 0)
+        off_table = self.objects_off_table()
+        terminated = off_table & cfg.terminate_on_object_off_table
+        truncated = (self._episode_step >= cfg.episode_steps) & ~terminated
+        result = StepResult(
+            obs=final_obs,
+            reach_reward=reach_reward(OBS.get(final_obs, "ee_pos"), OBS.get(final_obs, "object_pos"), cfg.reach_eps),
+            unsafe=indicator(constraints),
+            constraints=constraints,
+            terminated=terminated,
+            truncated=truncated,
+            final_obs=final_obs,
+            object_off_table=off_table,
+            episode_step=self._episode_step.copy(),
+        )
+        done = np.flatnonzero(terminated | truncated)
+        if done.size:
+            self.reset_envs(done)
+            result.obs = final_obs.copy()
+            result.obs[done] = self.observe()[done]
+        return result
+
+    def observe(self) -> np.ndarray:
+        """The (N, 42) observation of the current state (see ``slim_core.layout.OBS``)."""
+        obs = np.empty((self.n_envs, OBS_DIM))
+        qpos, qvel = self._qpos, self._qvel
+        obs[:, OBS["joint_pos"]][:, :7] = qpos[:, self._arm_qpos]
+        obs[:, OBS["joint_pos"].stop - 1] = qpos[:, self._finger_qpos].sum(axis=1)
+        obs[:, OBS["joint_vel"]][:, :7] = qvel[:, self._arm_dof]
+        obs[:, OBS["joint_vel"].stop - 1] = qvel[:, self._finger_dof].sum(axis=1)
+        rows = np.arange(self.n_envs)
+        cube_q = self._cube_qpos[self._active]
+        cube_v = self._cube_dof[self._active]
+        obs[:, OBS["object_pos"]] = qpos[rows[:, None], cube_q[:, None] + np.arange(3)]
+        obs[:, OBS["object_quat"]] = qpos[rows[:, None], cube_q[:, None] + np.arange(3, 7)]
+        obs[:, OBS["object_linvel"]] = qvel[rows[:, None], cube_v[:, None] + np.arange(3)]
+        # MuJoCo gives a free body's angular velocity in its own frame; rotate it to the world.
+        cube_rot = self._xmat[rows, self._cube_body[self._active]].reshape(-1, 3, 3)
+        obs[:, OBS["object_angvel"]] = np.einsum("nij,nj->ni", cube_rot, qvel[rows[:, None], cube_v[:, None] + np.arange(3, 6)])
+        pos, rot = self._tcp_pose()
+        obs[:, OBS["ee_pos"]] = pos
+        obs[:, OBS["ee_quat"]] = mat_to_quat(rot)
+        twist = np.einsum("nij,nj->ni", self._jacobian(pos), qvel[:, self._arm_dof])
+        obs[:, OBS["ee_linvel"]] = twist[:, :3]
+        obs[:, OBS["ee_angvel"]] = twist[:, 3:]
+        return obs
+
+    def object_poses(self) -> np.ndarray:
+        """(N, n_cubes, 7): every cube's position and (w, x, y, z) quaternion."""
+        return self._qpos[:, self._cube_qpos[:, None] + np.arange(7)].copy()
+
+    def objects_off_table(self) -> np.ndarray:
+        """(N,) bool: some cube has fallen below the table top or off its edges."""
+        pos = self._qpos[:, self._cube_qpos[:, None] + np.arange(3)]
+        cx, cy = panda.TABLE_CENTER_XY
+        hx, hy, _ = panda.TABLE_HALF
+        off = (
+            (pos[..., 2] < panda.TABLE_TOP - panda.CUBE_HALF)
+            | (np.abs(pos[..., 0] - cx) > hx)
+            | (np.abs(pos[..., 1] - cy) > hy)
+        )
+        return off.any(axis=1)
+
+    def set_active_object(self, index: np.ndarray | int) -> None:
+        """Which cube the observation and the reach target describe, per world."""
+        index = np.broadcast_to(np.asarray(index, dtype=np.int64), (self.n_envs,))
+        if np.any((index < 0) | (index >= self.config.n_cubes)):
+            raise ValueError(f"object index must be in 0..{self.config.n_cubes - 1}, got {index}")
+        self._active = index.copy()
+
+    def set_object_poses(self, ids: np.ndarray, poses: np.ndarray) -> None:
+        """Place cubes: poses (len(ids), n_cubes, 7), at rest; recomputes the derived state."""
+        ids = np.asarray(ids, dtype=np.int64)
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.shape != (len(ids), self.config.n_cubes, 7) or not np.all(np.isfinite(poses)):
+            raise ValueError(f"poses must be finite with shape {(len(ids), self.config.n_cubes, 7)}, got {poses.shape}")
+        poses[..., 3:] /= np.linalg.norm(poses[..., 3:], axis=-1, keepdims=True)
+        for k, (qadr, vadr) in enumerate(zip(self._cube_qpos, self._cube_dof)):
+            self._qpos[np.ix_(ids, qadr + np.arange(7))] = poses[:, k]
+            self._qvel[np.ix_(ids, vadr + np.arange(6))] = 0.0
+        self._batch.forward(ids, stage=_STAGE_VEL)
+
+    def joint_positions(self) -> np.ndarray:
+        """(N, 9): 7 arm joints and the two finger joints, in ``joint_names`` order."""
+        return self._qpos[:, np.concatenate([self._arm_qpos, self._finger_qpos])].copy()
+
+    def joint_velocities(self) -> np.ndarray:
+        """(N, 9), in ``joint_names`` order."""
+        return self._qvel[:, np.concatenate([self._arm_dof, self._finger_dof])].copy()
+
+    def self_collisions(self) -> np.ndarray:
+        """(N,) bool: robot-robot contacts in the current state."""
+        return self._sensordata[:, 0] > 0
+
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) simulated time of each world (s)."""
+        return self._batch.bind("time").copy()
+
+    def close(self) -> None:
+        self._batch = None
+
+    # ------------------------------------------------------------------ internals
+    def _validated(self, actions: np.ndarray) -> np.ndarray:
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.n_envs, ACTION_DIM):
+            raise ValueError(f"actions must have shape ({self.n_envs}, {ACTION_DIM}), got {actions.shape}")
+        bad = ~np.isfinite(actions)
+        if bad.any():
+            rows = sorted(set(np.nonzero(bad)[0].tolist()))
+            raise ValueError(f"actions contain NaN or Inf (world rows {rows[:8]}); nothing was applied")
+        return np.clip(actions, -1.0, 1.0)
+
+    def _tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._site_xpos[:, self._tcp].copy(), self._site_xmat[:, self._tcp].reshape(-1, 3, 3).copy()
+
+    def _jacobian(self, point: np.ndarray) -> np.ndarray:
+        """(N, 6, 7) geometric Jacobian of ``point`` on the hand w.r.t. the arm joints.
+
+        For a hinge with world axis w through anchor p: linear column w x (point - p),
+        angular column w.
+        """
+        axis = self._xaxis[:, self._arm_jnt]
+        anchor = self._xanchor[:, self._arm_jnt]
+        linear = np.cross(axis, point[:, None, :] - anchor)
+        return np.concatenate([linear, axis], axis=2).transpose(0, 2, 1)
+
+    def _apply_osc(self, goal_pos: np.ndarray, goal_rot: np.ndarray, reference_twist: np.ndarray) -> None:
+        pos, rot = self._tcp_pose()
+        error = np.concatenate([goal_pos - pos, orientation_error(goal_rot, rot)], axis=1)
+        tau = osc_torques(
+            jacobian=self._jacobian(pos),
+            mass=self._mass[:, self._mass_gather],
+            qpos=self._qpos[:, self._arm_qpos],
+            qvel=self._qvel[:, self._arm_dof],
+            pose_error=error,
+            reference_twist=reference_twist,
+            posture=panda.READY_POSE,
+            gains=self.config.gains,
+        )
+        self._ctrl[:, self._arm_actuators] = np.clip(tau, -panda.JOINT_TORQUE_MAX, panda.JOINT_TORQUE_MAX)
+
+
+def sample_cube_poses(rng: np.random.Generator, n_cubes: int, center: tuple[float, float], size: float) -> np.ndarray:
+    """(n_cubes, 7) start poses: positions uniform in the square, orientations uniform on SO(3).
+
+    Each cube is lifted so that its lowest corner is 1 mm above the table (it then drops
+    and settles), and cubes are resampled until no two can touch (centres further apart
+    than the cube's diagonal).
+    """
+    min_gap = 2 * np.sqrt(3) * panda.CUBE_HALF + 0.005
+    for _ in range(1000):
+        xy = np.asarray(center) + rng.uniform(-size / 2, size / 2, size=(n_cubes, 2))
+        gaps = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(n_cubes) * 1e3
+        if gaps.min() > min_gap:
+            break
+    else:
+        raise ValueError(f"cannot place {n_cubes} cubes apart in a {size} m square")
+    quats = random_rotations(rng, n_cubes)
+    half_height = panda.CUBE_HALF * np.abs(quat_to_mat(quats)[:, 2, :]).sum(axis=1)
+    z = panda.TABLE_TOP + half_height + 0.001
+    return np.concatenate([xy, z[:, None], quats], axis=1)
