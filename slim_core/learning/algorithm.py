@@ -1,0 +1,246 @@
+"""Multi-critic PPO for skill discovery (the paper's Algorithm 1).
+
+One iteration, in the paper's order (``update``):
+
+1. (the runner) sample skill sequences and collect a rollout with pi(a | s, z);
+2. update phi on the rollout to maximize sum (phi(s') - phi(s))^T z  (or the DIAYN discriminator);
+3. compute each reward term, then for every critic i: its reward, values, GAE advantages A_i
+   and returns (each at its own reward's scale);
+4. batch-normalize every A_i and sum them with weights omega_i (= 1);
+5. clipped-surrogate PPO on the combined advantage; every critic regresses its own returns.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from slim_core.layout import OBS, OBS_DIM
+from slim_core.learning.advantages import batch_normalize, generalized_advantages
+from slim_core.learning.config import TrainConfig
+from slim_core.learning.networks import Actor, Critic, RunningNorm, StatePhi, VmfDiscriminator
+from slim_core.learning.skills import skill_log_prob
+from slim_core.learning.storage import Rollout
+
+
+# --- reward terms: one short, side-effect-free function each -----------------------------------
+
+def discovery_reward(phi: StatePhi, obs: torch.Tensor, next_obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """Eq. 5: r = (phi(s') - phi(s))^T z."""
+    return ((phi(next_obs) - phi(obs)) * z).sum(-1)
+
+
+def diayn_reward(log_q: torch.Tensor, log_p: torch.Tensor) -> torch.Tensor:
+    """DIAYN: r = log q(z | s') - log p(z)."""
+    return log_q - log_p
+
+
+def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
+    var = target.var()
+    return float("nan") if var == 0 else float(1.0 - (target - prediction).var() / var)
+
+
+class MultiCriticPPO:
+    """The learner: policy, one critic per configured reward, phi / discriminator, optimizers."""
+
+    def __init__(self, config: TrainConfig) -> None:
+        self.config = config
+        skill_input = torch.as_tensor(OBS.indices(list(config.skill_input)))
+        self.obs_norm = RunningNorm(OBS_DIM)
+        self.actor = Actor(config.actor_hidden, config.init_log_std)
+        self.critics = nn.ModuleDict({spec.name: Critic(config.critic_hidden) for spec in config.critics})
+        terms = config.reward_terms
+        self.phi = StatePhi(skill_input, config.phi_hidden) if "discovery" in terms else None
+        self.discriminator = VmfDiscriminator(skill_input, config.phi_hidden) if "diayn" in terms else None
+        # Running std of each term that some critic sums after normalization (slim_nr only).
+        self.reward_scales = nn.ModuleDict(
+            {term: RunningNorm(1, clip=torch.inf) for spec in config.critics if spec.normalize_rewards for term in spec.rewards}
+        )
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate)
+        # One Adam over disjoint networks: each parameter's step depends only on its own critic's loss.
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate)
+        skill_model = self.phi or self.discriminator
+        self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr) if skill_model else None
+        self.lagrange_multiplier = torch.tensor(0.0)  # SASD only
+
+    # --- acting -----------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sample a ~ pi(.|s, z). Returns (world action (N, 7), arm sample (N, 6), close (N,), log prob (N,))."""
+        arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs), z)
+        arm, close = arm_dist.sample(), gripper_dist.sample()
+        return Actor.to_world(arm, close), arm, close, Actor.log_prob(arm_dist, gripper_dist, arm, close)
+
+    # --- one iteration ----------------------------------------------------------------------------
+
+    def update(self, rollout: Rollout) -> dict[str, float]:
+        """Algorithm 1 after collection. Returns scalars for logging (``rewards/``, ``losses/``, ...)."""
+        stats = self.update_skill_model(rollout)
+        rewards = self.reward_terms(rollout)
+        advantages, returns, critic_stats = self.critic_targets(rollout, rewards)
+        combined = self.combined_advantage(advantages, rollout)
+        stats |= critic_stats | self.ppo_update(rollout, combined, returns)
+        self.obs_norm.update(rollout.obs)  # after the update: collection and update saw the same normalizer
+        stats |= {f"rewards/{term}": float(r.mean()) for term, r in rewards.items()}
+        stats["charts/safety_rate"] = float(1.0 - rollout.unsafe.mean())
+        return stats
+
+    def update_skill_model(self, rollout: Rollout) -> dict[str, float]:
+        """Line 4: phi ascends mean (phi(s') - phi(s))^T z (LSD, Eq. 2); the DIAYN discriminator
+        ascends mean log q(z | s')."""
+        if self.skill_optimizer is None:
+            return {}
+        obs, next_obs, z = rollout.flat("obs"), rollout.flat("next_obs"), rollout.flat("skills")
+        next_obs_n = self.obs_norm(next_obs)
+        objective = torch.tensor(0.0)
+        for _ in range(self.config.phi_epochs):
+            for idx in torch.randperm(obs.shape[0]).chunk(self.config.phi_minibatches):
+                if self.phi is not None:
+                    objective = discovery_reward(self.phi, obs[idx], next_obs[idx], z[idx]).mean()
+                else:
+                    objective = self.discriminator.log_q(next_obs_n[idx], z[idx]).mean()
+                self.skill_optimizer.zero_grad()
+                (-objective).backward()
+                self.skill_optimizer.step()
+        return {"losses/skill_objective": objective.item()}
+
+    @torch.no_grad()
+    def reward_terms(self, rollout: Rollout) -> dict[str, torch.Tensor]:
+        """Every reward term the configured critics need, each (T, N)."""
+        terms: dict[str, torch.Tensor] = {}
+        for term in self.config.reward_terms:
+            if term == "reach":
+                terms[term] = rollout.reach
+            elif term == "safety":
+                terms[term] = rollout.safety
+            elif term == "discovery":
+                terms[term] = discovery_reward(self.phi, rollout.obs, rollout.next_obs, rollout.skills)
+            elif term == "diayn":
+                log_p = torch.as_tensor(skill_log_prob(rollout.skills.numpy(), self.config.skill_kappa)).float()
+                log_q = self.discriminator.log_q(self.obs_norm(rollout.next_obs), rollout.skills)
+                terms[term] = diayn_reward(log_q, log_p)
+        return terms
+
+    @torch.no_grad()
+    def critic_rewards(self, rewards: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Each critic's reward: the sum of its terms (each scaled to unit running std for slim_nr)."""
+        for term, scale in self.reward_scales.items():
+            scale.update(rewards[term])
+        out = {}
+        for spec in self.config.critics:
+            scaled = [rewards[t] / self.reward_scales[t].std if spec.normalize_rewards else rewards[t] for t in spec.rewards]
+            out[spec.name] = torch.stack(scaled).sum(0)
+        return out
+
+    @torch.no_grad()
+    def critic_targets(
+        self, rollout: Rollout, rewards: dict[str, torch.Tensor]
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], dict[str, float]]:
+        """Lines 5-8: per critic, V_i(s, z), V_i(s', z'), GAE advantages and returns (T, N)."""
+        obs_n, next_obs_n = self.obs_norm(rollout.obs), self.obs_norm(rollout.next_obs)
+        advantages, returns, stats = {}, {}, {}
+        for name, reward in self.critic_rewards(rewards).items():
+            critic = self.critics[name]
+            values = critic.value(obs_n, rollout.skills)
+            next_values = critic.value(next_obs_n, rollout.next_skills)
+            advantages[name], returns[name] = generalized_advantages(
+                reward, values, next_values, rollout.terminated, rollout.dones, self.config.gamma, self.config.gae_lambda
+            )
+            stats[f"values/{name}_explained_variance"] = explained_variance(values, returns[name])
+            stats[f"values/{name}_return_mean"] = float(returns[name].mean())
+        return advantages, returns, stats
+
+    def combined_advantage(self, advantages: dict[str, torch.Tensor], rollout: Rollout) -> torch.Tensor:
+        """Lines 9-11: sum_i omega_i nu(A_i). SASD instead weights the safety advantage by its
+        Lagrange multiplier lambda (dual ascent on mean cost - cost_limit) and divides by 1 + lambda."""
+        weights = dict(zip(self.config.critic_names, self.config.weights))
+        if self.config.safety_lagrangian:
+            cost = float(rollout.unsafe.mean())
+            self.lagrange_multiplier = (self.lagrange_multiplier + self.config.lagrange_lr * (cost - self.config.cost_limit)).clamp(min=0.0)
+            weights["safety"] = float(self.lagrange_multiplier)
+        combined = sum(weights[name] * batch_normalize(adv) for name, adv in advantages.items())
+        if self.config.safety_lagrangian:
+            combined = combined / (1.0 + float(self.lagrange_multiplier))
+        return combined
+
+    def ppo_update(self, rollout: Rollout, advantage: torch.Tensor, returns: dict[str, torch.Tensor]) -> dict[str, float]:
+        """Line 12: clipped-surrogate PPO on the combined advantage; each critic regresses its own
+        returns (standardized by its own return statistics)."""
+        cfg = self.config
+        obs_n, z = self.obs_norm(rollout.flat("obs")), rollout.flat("skills")
+        arm, close, old_log_prob = rollout.flat("arm_actions"), rollout.flat("gripper_actions"), rollout.flat("log_probs")
+        advantage = advantage.reshape(-1)
+        targets = {}
+        for name, ret in returns.items():
+            self.critics[name].return_norm.update(ret.reshape(-1, 1))
+            norm = self.critics[name].return_norm
+            targets[name] = (ret.reshape(-1) - norm.mean.float()) / norm.std
+        sums: dict[str, float] = {}
+        n_minibatches = 0
+        for _ in range(cfg.epochs):
+            for idx in torch.randperm(advantage.shape[0]).chunk(cfg.minibatches):
+                arm_dist, gripper_dist = self.actor.distribution(obs_n[idx], z[idx])
+                log_ratio = Actor.log_prob(arm_dist, gripper_dist, arm[idx], close[idx]) - old_log_prob[idx]
+                ratio = log_ratio.exp()
+                # Clipped surrogate: maximize min(ratio * A, clip(ratio) * A).
+                surrogate = torch.minimum(ratio * advantage[idx], ratio.clamp(1 - cfg.clip_coef, 1 + cfg.clip_coef) * advantage[idx])
+                policy_loss = -surrogate.mean()
+                entropy = Actor.entropy(arm_dist, gripper_dist).mean()
+                value_losses = {
+                    name: 0.5 * (critic.normalized_value(obs_n[idx], z[idx]) - targets[name][idx]).square().mean()
+                    for name, critic in self.critics.items()
+                }
+                loss = policy_loss - cfg.entropy_coef * entropy + cfg.value_coef * sum(value_losses.values())
+                self.actor_optimizer.zero_grad()
+                self.critic_optimizer.zero_grad()
+                loss.backward()
+                for network in (self.actor, *self.critics.values()):
+                    nn.utils.clip_grad_norm_(network.parameters(), cfg.max_grad_norm)
+                self.actor_optimizer.step()
+                self.critic_optimizer.step()
+                with torch.no_grad():
+                    step_stats = {
+                        "losses/policy": policy_loss.item(),
+                        "losses/entropy": entropy.item(),
+                        "losses/approx_kl": ((ratio - 1) - log_ratio).mean().item(),
+                        "losses/clip_fraction": ((ratio - 1).abs() > cfg.clip_coef).float().mean().item(),
+                    } | {f"losses/value_{name}": v.item() for name, v in value_losses.items()}
+                for key, value in step_stats.items():
+                    sums[key] = sums.get(key, 0.0) + value
+                n_minibatches += 1
+        stats = {key: value / n_minibatches for key, value in sums.items()}
+        stats["losses/action_std"] = self.actor.log_std.exp().mean().item()
+        if cfg.safety_lagrangian:
+            stats["losses/lagrange_multiplier"] = float(self.lagrange_multiplier)
+        return stats
+
+    # --- checkpoints ------------------------------------------------------------------------------
+
+    def modules(self) -> dict[str, nn.Module]:
+        named = {"obs_norm": self.obs_norm, "actor": self.actor, "critics": self.critics, "reward_scales": self.reward_scales}
+        if self.phi is not None:
+            named["phi"] = self.phi
+        if self.discriminator is not None:
+            named["discriminator"] = self.discriminator
+        return named
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        named = {"actor": self.actor_optimizer, "critics": self.critic_optimizer}
+        if self.skill_optimizer is not None:
+            named["skill_model"] = self.skill_optimizer
+        return named
+
+    def state_dict(self) -> dict:
+        return {
+            "modules": {name: m.state_dict() for name, m in self.modules().items()},
+            "optimizers": {name: o.state_dict() for name, o in self.optimizers().items()},
+            "lagrange_multiplier": self.lagrange_multiplier.clone(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        for name, module in self.modules().items():
+            module.load_state_dict(state["modules"][name])
+        for name, optimizer in self.optimizers().items():
+            optimizer.load_state_dict(state["optimizers"][name])
+        self.lagrange_multiplier = state["lagrange_multiplier"].clone()

@@ -1,0 +1,168 @@
+"""Every hyperparameter of skill learning in one typed dataclass, and the paper's variants as
+small named overrides of it.
+
+Reward terms (one short function each, see ``algorithm.py``):
+
+- ``reach``     r = 1 / (||ee_pos - target||^2 + eps)               (Eq. 4, computed by the world)
+- ``discovery`` r = (phi(s') - phi(s))^T z                         (Eq. 5, LSD)
+- ``safety``    r = -I(s')                                         (Eq. 6, the world's unsafe flag)
+- ``diayn``     r = log q(z | s') - log p(z)                       (DIAYN, vMF discriminator)
+
+A critic regresses the return of its own reward: the sum of its ``rewards`` terms, each divided
+by its running standard deviation when ``normalize_rewards`` is set (only ``slim_nr`` does).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+
+from slim_core.layout import OBS
+
+REWARD_TERMS = ("reach", "discovery", "safety", "diayn")
+
+
+@dataclass(frozen=True)
+class CriticSpec:
+    """One critic V_i(s, z) and the reward it learns the value of."""
+
+    name: str
+    rewards: tuple[str, ...]
+    normalize_rewards: bool = False  # divide each term by its running std before summing
+
+    def __post_init__(self) -> None:
+        unknown = [r for r in self.rewards if r not in REWARD_TERMS]
+        if not self.rewards or unknown:
+            raise ValueError(f"critic {self.name!r}: rewards must be a non-empty subset of {REWARD_TERMS}")
+
+
+SLIM_CRITICS = (CriticSpec("reach", ("reach",)), CriticSpec("discovery", ("discovery",)), CriticSpec("safety", ("safety",)))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyperparameters of one training run (a named variant is a small override of the defaults)."""
+
+    name: str = "slim"
+    """name of the variant, recorded in checkpoints and logs"""
+
+    # --- the multi-critic scheme (what the paper's variants change) ---
+    critics: tuple[CriticSpec, ...] = SLIM_CRITICS
+    """one fully separate critic network per entry; advantages are batch-normalized then summed"""
+    advantage_weights: tuple[float, ...] = ()
+    """omega_i per critic; empty = all 1 (the paper)"""
+    safety_lagrangian: bool = False
+    """SASD: weight the safety advantage by a Lagrange multiplier adapted to keep cost <= cost_limit"""
+    cost_limit: float = 0.05
+    """SASD: allowed share of unsafe steps"""
+    lagrange_lr: float = 0.05
+    """SASD: dual ascent step on the multiplier"""
+
+    # --- collection ---
+    n_envs: int = 64
+    """parallel worlds"""
+    rollout_steps: int = 64
+    """control steps per env per iteration (batch = n_envs * rollout_steps)"""
+    skill_kappa: float = 0.0
+    """vMF concentration of the skill prior; 0 = uniform on the sphere"""
+    skill_segment_steps: int = 100
+    """skill composition: a new skill every this many steps (2 skills per 200-step episode)"""
+
+    # --- phi (LSD) and the DIAYN discriminator ---
+    skill_input: tuple[str, ...] = OBS.names
+    """observation fields phi / the discriminator see (the full state, as the paper's LSD baseline)"""
+    phi_hidden: tuple[int, ...] = (256, 256)
+    phi_lr: float = 1e-4
+    phi_epochs: int = 1
+    """passes over the batch for phi / the discriminator each iteration"""
+    phi_minibatches: int = 4
+
+    # --- PPO ---
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (256, 256)
+    init_log_std: float = -0.5
+    """initial log std of the Gaussian arm action"""
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    learning_rate: float = 3e-4
+    epochs: int = 5
+    minibatches: int = 4
+    clip_coef: float = 0.2
+    entropy_coef: float = 0.0
+    value_coef: float = 1.0
+    max_grad_norm: float = 1.0
+    """clipped per network, so one critic's gradient never rescales another's"""
+
+    def __post_init__(self) -> None:
+        if not self.critics:
+            raise ValueError("a configuration needs at least one critic")
+        if len({c.name for c in self.critics}) != len(self.critics):
+            raise ValueError("critic names must be unique")
+        if self.advantage_weights and len(self.advantage_weights) != len(self.critics):
+            raise ValueError("advantage_weights needs one weight per critic")
+        unknown = [f for f in self.skill_input if f not in OBS.names]
+        if unknown:
+            raise ValueError(f"unknown observation fields in skill_input: {unknown}")
+        if self.safety_lagrangian and "safety" not in self.critic_names:
+            raise ValueError("safety_lagrangian needs a critic named 'safety'")
+        batch = self.n_envs * self.rollout_steps
+        if batch % self.minibatches or batch % self.phi_minibatches:
+            raise ValueError(f"batch {batch} must split evenly into minibatches")
+
+    @property
+    def critic_names(self) -> tuple[str, ...]:
+        return tuple(c.name for c in self.critics)
+
+    @property
+    def reward_terms(self) -> tuple[str, ...]:
+        """Every reward term some critic uses, in REWARD_TERMS order."""
+        used = {r for c in self.critics for r in c.rewards}
+        return tuple(r for r in REWARD_TERMS if r in used)
+
+    @property
+    def weights(self) -> tuple[float, ...]:
+        return self.advantage_weights or (1.0,) * len(self.critics)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "TrainConfig":
+        values = json.loads(text)
+        values["critics"] = tuple(
+            CriticSpec(c["name"], tuple(c["rewards"]), c["normalize_rewards"]) for c in values["critics"]
+        )
+        for key, value in values.items():
+            if isinstance(value, list):
+                values[key] = tuple(value)
+        return cls(**values)
+
+
+_ALL = ("reach", "discovery", "safety")
+
+CONFIGS: dict[str, TrainConfig] = {
+    # SLIM: three critics, one per reward (the paper's method).
+    "slim": TrainConfig(name="slim"),
+    # One critic on the plain sum of the three rewards.
+    "slim_ur": TrainConfig(name="slim_ur", critics=(CriticSpec("sum", _ALL),)),
+    # One critic on the sum of the rewards, each first scaled to unit running std.
+    "slim_nr": TrainConfig(name="slim_nr", critics=(CriticSpec("normalized_sum", _ALL, normalize_rewards=True),)),
+    # Two critics each: one reward left out.
+    "slim_no_r": TrainConfig(name="slim_no_r", critics=SLIM_CRITICS[1:]),
+    "slim_no_d": TrainConfig(name="slim_no_d", critics=(SLIM_CRITICS[0], SLIM_CRITICS[2])),
+    "slim_no_s": TrainConfig(name="slim_no_s", critics=SLIM_CRITICS[:2]),
+    # Baselines.
+    "lsd": TrainConfig(name="lsd", critics=(CriticSpec("discovery", ("discovery",)),)),
+    "diayn": TrainConfig(name="diayn", critics=(CriticSpec("diayn", ("diayn",)),)),
+    # SASD as we reconstruct it: LSD's reward regularized by a safety critic whose advantage weight
+    # is a Lagrange multiplier (constrained RL), not SLIM's fixed omega = 1.
+    "sasd": TrainConfig(name="sasd", critics=SLIM_CRITICS[1:], safety_lagrangian=True),
+}
+
+
+def get_config(name: str, **overrides) -> TrainConfig:
+    """The named configuration, with any field overridden (e.g. ``n_envs=8``)."""
+    if name not in CONFIGS:
+        raise ValueError(f"unknown configuration {name!r}; choose from {', '.join(CONFIGS)}")
+    return dataclasses.replace(CONFIGS[name], **overrides)

@@ -1,0 +1,159 @@
+"""Networks: the skill policy pi(a|s,z), one critic V_i(s,z) per reward, the LSD state
+representation phi (1-Lipschitz), the DIAYN discriminator q(z|s), and a running normalizer.
+
+Action distribution (the paper's hybrid): the 6 arm dimensions are a diagonal Gaussian (mean from
+the network, state-independent learned log std; the world clips to [-1, 1]); the gripper is a
+Bernoulli (1 = close), sent to the world as +1 (close) / -1 (open).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn.utils.parametrizations import spectral_norm
+
+from slim_core.layout import ACTION, OBS_DIM
+from slim_core.learning.skills import SKILL_DIM
+
+ARM_DIM = ACTION["arm_rot"].stop - ACTION["arm_pos"].start  # 6
+
+
+def mlp(sizes: list[int], lipschitz: bool = False) -> nn.Sequential:
+    """Linear layers with ELU between them; with ``lipschitz`` every layer is spectrally normalized
+    (ELU is 1-Lipschitz, so the whole map is)."""
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        linear = nn.Linear(n_in, n_out)
+        layers.append(spectral_norm(linear) if lipschitz else linear)
+        if i < len(sizes) - 2:
+            layers.append(nn.ELU())
+    return nn.Sequential(*layers)
+
+
+class RunningNorm(nn.Module):
+    """Running mean / variance of a feature vector (parallel Welford update); normalizes by them."""
+
+    def __init__(self, dim: int, clip: float = 10.0) -> None:
+        super().__init__()
+        self.clip = clip
+        self.register_buffer("mean", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(dim, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, self.mean.numel()).double()
+        batch_mean, batch_var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        total = self.count + n
+        delta = batch_mean - self.mean
+        self.mean += delta * n / total
+        self.var = (self.var * self.count + batch_var * n + delta.square() * self.count * n / total) / total
+        self.count = total
+
+    @property
+    def std(self) -> torch.Tensor:
+        return (self.var + 1e-8).sqrt().float()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean.float()) / self.std).clamp(-self.clip, self.clip)
+
+
+class Actor(nn.Module):
+    """pi(a | s, z): Gaussian arm (6) + Bernoulli gripper (1). Input: normalized s and z."""
+
+    def __init__(self, hidden: tuple[int, ...], init_log_std: float) -> None:
+        super().__init__()
+        self.body = mlp([OBS_DIM + SKILL_DIM, *hidden, ARM_DIM + 1])
+        self.log_std = nn.Parameter(torch.full((ARM_DIM,), float(init_log_std)))
+        with torch.no_grad():  # small initial outputs: the first policy moves gently around zero
+            self.body[-1].weight.mul_(0.01)
+            self.body[-1].bias.zero_()
+
+    def distribution(self, obs_n: torch.Tensor, z: torch.Tensor) -> tuple[torch.distributions.Normal, torch.distributions.Bernoulli]:
+        out = self.body(torch.cat([obs_n, z], dim=-1))
+        arm = torch.distributions.Normal(out[..., :ARM_DIM], self.log_std.exp().expand_as(out[..., :ARM_DIM]))
+        gripper = torch.distributions.Bernoulli(logits=out[..., ARM_DIM])
+        return arm, gripper
+
+    @staticmethod
+    def log_prob(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli, arm_action: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
+        return arm.log_prob(arm_action).sum(-1) + gripper.log_prob(close)
+
+    @staticmethod
+    def entropy(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli) -> torch.Tensor:
+        return arm.entropy().sum(-1) + gripper.entropy()
+
+    @staticmethod
+    def to_world(arm_action: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
+        """World action (..., 7): clipped arm delta pose and gripper +1 (close) / -1 (open)."""
+        return torch.cat([arm_action.clamp(-1.0, 1.0), (2.0 * close - 1.0).unsqueeze(-1)], dim=-1)
+
+
+class Critic(nn.Module):
+    """V_i(s, z) for one reward, at that reward's own scale.
+
+    The network predicts the return standardized by this critic's own running return statistics
+    (``return_norm``), and ``value`` maps it back: targets of very different scales (reach returns
+    in the hundreds, safety in [-100, 0], discovery ~ 0.1) are all learnt at a comfortable
+    network scale while each critic still regresses its own reward's returns.
+    """
+
+    def __init__(self, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.body = mlp([OBS_DIM + SKILL_DIM, *hidden, 1])
+        self.return_norm = RunningNorm(1, clip=math.inf)
+
+    def normalized_value(self, obs_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.body(torch.cat([obs_n, z], dim=-1)).squeeze(-1)
+
+    def value(self, obs_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """Value in reward units, (...,)."""
+        return self.normalized_value(obs_n, z) * self.return_norm.std + self.return_norm.mean.float()
+
+
+class StatePhi(nn.Module):
+    """phi: R^k -> R^6, 1-Lipschitz (spectral normalization on every layer), on raw (unnormalized)
+    observation fields so that ||phi(s) - phi(s')|| <= ||s - s'|| holds in the state's own units."""
+
+    def __init__(self, input_indices: torch.Tensor, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.register_buffer("input_indices", input_indices.long())
+        self.net = mlp([len(input_indices), *hidden, SKILL_DIM], lipschitz=True)
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(obs[..., self.input_indices])
+
+
+def log_vmf_normalizer(kappa: torch.Tensor, dim: int = SKILL_DIM) -> torch.Tensor:
+    """log C_d(kappa) = (d/2 - 1) log kappa - (d/2) log 2 pi - log I_{d/2-1}(kappa), for d = 6.
+
+    I_2(k) = I_0(k) - (2/k) I_1(k); with the exponentially scaled Bessels, log I_2 = k + log(i0e - 2 i1e / k).
+    (Valid for kappa >~ 0.5; callers keep kappa >= 1.)
+    """
+    if dim != 6:
+        raise ValueError("log_vmf_normalizer is written for 6-D skills")
+    log_i2 = kappa + torch.log(torch.special.i0e(kappa) - 2.0 * torch.special.i1e(kappa) / kappa)
+    return 2.0 * torch.log(kappa) - 3.0 * math.log(2.0 * math.pi) - log_i2
+
+
+class VmfDiscriminator(nn.Module):
+    """DIAYN's q(z | s) for continuous skills on the sphere: a vMF whose mean direction mu(s) is
+    a normalized network output and whose concentration kappa is one learned scalar in [1, 200].
+    log q(z|s) = log C_6(kappa) + kappa mu(s)^T z."""
+
+    def __init__(self, input_indices: torch.Tensor, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.register_buffer("input_indices", input_indices.long())
+        self.net = mlp([len(input_indices), *hidden, SKILL_DIM])
+        self.raw_kappa = nn.Parameter(torch.tensor(-3.0))  # kappa starts near 10
+
+    @property
+    def kappa(self) -> torch.Tensor:
+        return 1.0 + 199.0 * torch.sigmoid(self.raw_kappa)
+
+    def log_q(self, obs_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """log q(z | s) from the normalized observation (the policy's normalizer), (...,)."""
+        mu = nn.functional.normalize(self.net(obs_n[..., self.input_indices]), dim=-1)
+        return log_vmf_normalizer(self.kappa) + self.kappa * (mu * z).sum(-1)

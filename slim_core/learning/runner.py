@@ -1,0 +1,213 @@
+"""The training loop: collect, update, log, checkpoint; with a progress bar and resume.
+
+Threads: the world steps its envs on MuJoCo's C thread pool (GIL released) and torch runs the
+networks; the two alternate, so both may use every core (``threads``).
+
+Resume: a checkpoint holds the learner (networks, normalizers, optimizers), the skill schedule,
+counters and every random state. The MuJoCo states of the envs are not stored: a resumed run
+restarts all episodes, reseeded from (seed, iteration), so it continues the same learning run
+but not bit-for-bit the same trajectories as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from slim_core.learning.algorithm import MultiCriticPPO
+from slim_core.learning.checkpoint import load_checkpoint, save_checkpoint
+from slim_core.learning.config import TrainConfig
+from slim_core.learning.logger import RunLogger
+from slim_core.learning.policy import SkillPolicy
+from slim_core.learning.skills import SkillSchedule
+from slim_core.learning.storage import Rollout
+from slim_core.rewards import safety_reward
+from slim_core.world import PandaWorld, WorldConfig
+
+
+@dataclass
+class Budget:
+    """When to stop: whichever limit comes first (None = no limit)."""
+
+    env_steps: int | None = None
+    minutes: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.env_steps is None and self.minutes is None:
+            raise ValueError("give a step budget, a wall-time budget, or both")
+        if (self.env_steps is not None and self.env_steps <= 0) or (self.minutes is not None and self.minutes <= 0):
+            raise ValueError("budgets must be positive")
+
+
+class Trainer:
+    """One training run of ``config`` on ``PandaWorld``, writing into ``out_dir``."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        out_dir: str | Path,
+        seed: int = 0,
+        threads: int = 2,
+        world_config: WorldConfig = WorldConfig(),
+        checkpoint_every: int = 50,
+    ) -> None:
+        torch.set_num_threads(threads)
+        torch.manual_seed(seed)
+        self.config = config
+        self.seed = seed
+        self.out_dir = Path(out_dir)
+        self.checkpoint_every = checkpoint_every
+        self.world = PandaWorld(world_config, n_envs=config.n_envs, seed=seed, n_threads=threads)
+        self.algorithm = MultiCriticPPO(config)
+        self.rng = np.random.default_rng(seed)
+        self.schedule = SkillSchedule(config.n_envs, config.skill_segment_steps, self.rng, config.skill_kappa)
+        self.rollout = Rollout.empty(config.rollout_steps, config.n_envs)
+        self.iteration = 0
+        self.env_steps = 0
+        self.wall_seconds = 0.0  # training time summed over every session of this run
+        self.obs = torch.from_numpy(self.world.reset(seed)).float()
+        self.episode_reach = np.zeros(config.n_envs)  # running sums of the current episodes
+        self.logger: RunLogger | None = None
+
+    # --- collection -------------------------------------------------------------------------------
+
+    def collect(self) -> dict[str, float]:
+        """Fill the rollout with T steps of every env (Algorithm 1, lines 2-3)."""
+        finished_reach: list[np.ndarray] = []
+        for t in range(self.rollout.steps):
+            z = torch.from_numpy(self.schedule.skills).float()
+            action, arm, close, log_prob = self.algorithm.act(self.obs, z)
+            result = self.world.step(action.double().numpy())
+            done = result.terminated | result.truncated
+            self.schedule.advance(done)
+            # The skill paired with s_{t+1} for bootstrapping: the next one if the episode goes on.
+            next_z = torch.where(torch.from_numpy(done)[:, None], z, torch.from_numpy(self.schedule.skills).float())
+            self.rollout.insert(
+                t,
+                obs=self.obs,
+                skills=z,
+                next_obs=torch.from_numpy(result.final_obs).float(),
+                next_skills=next_z,
+                arm_actions=arm,
+                gripper_actions=close,
+                log_probs=log_prob,
+                reach=torch.from_numpy(result.reach_reward).float(),
+                safety=torch.from_numpy(safety_reward(result.unsafe)).float(),
+                unsafe=torch.from_numpy(result.unsafe).float(),
+                terminated=torch.from_numpy(result.terminated).float(),
+                truncated=torch.from_numpy(result.truncated).float(),
+            )
+            self.episode_reach += result.reach_reward
+            if done.any():
+                finished_reach.append(self.episode_reach[done].copy())
+                self.episode_reach[done] = 0.0
+            self.obs = torch.from_numpy(result.obs).float()
+        stats = {"charts/episodes": float(sum(len(f) for f in finished_reach))}
+        if finished_reach:
+            stats["charts/episode_reach_return"] = float(np.concatenate(finished_reach).mean())
+        stats["charts/terminated_rate"] = float(self.rollout.terminated.sum() / max(1.0, float(self.rollout.dones.sum())))
+        return stats
+
+    def train_iteration(self) -> dict[str, float]:
+        start = time.perf_counter()
+        stats = self.collect()
+        collected = time.perf_counter()
+        stats |= self.algorithm.update(self.rollout)
+        done = time.perf_counter()
+        batch = self.rollout.steps * self.rollout.n_envs
+        self.iteration += 1
+        self.env_steps += batch
+        self.wall_seconds += done - start
+        stats |= {
+            "perf/steps_per_s": batch / (done - start),
+            "perf/collect_s": collected - start,
+            "perf/update_s": done - collected,
+            "perf/wall_minutes": self.wall_seconds / 60.0,
+            "charts/iteration": float(self.iteration),
+        }
+        return stats
+
+    # --- the loop ---------------------------------------------------------------------------------
+
+    def train(self, budget: Budget, progress: bool = True) -> dict[str, float]:
+        """Train until the budget is spent (the step budget counts the whole run, resumed
+        sessions included; the wall-time budget counts this session). Returns the last scalars."""
+        self.logger = self.logger or RunLogger(self.out_dir)
+        session_start = time.perf_counter()
+        stats: dict[str, float] = {}
+        bar = tqdm(total=budget.env_steps, initial=self.env_steps, unit="step", unit_scale=True, disable=not progress, desc=self.config.name)
+        try:
+            while True:
+                if budget.env_steps is not None and self.env_steps >= budget.env_steps:
+                    break
+                if budget.minutes is not None and time.perf_counter() - session_start >= 60.0 * budget.minutes:
+                    break
+                stats = self.train_iteration()
+                self.logger.log(self.env_steps, stats)
+                bar.update(self.rollout.steps * self.rollout.n_envs)
+                bar.set_postfix_str(self._summary(stats))
+                if self.iteration % self.checkpoint_every == 0:
+                    self.save()
+        finally:
+            bar.close()
+            self.save()
+            self.logger.close()
+            self.logger = None
+        return stats
+
+    def _summary(self, stats: dict[str, float]) -> str:
+        parts = [f"{stats['perf/steps_per_s']:.0f} st/s"]
+        parts += [f"{key.split('/')[1]} {value:.3g}" for key, value in stats.items() if key.startswith("rewards/")]
+        parts.append(f"safe {stats['charts/safety_rate']:.3f}")
+        return ", ".join(parts)
+
+    # --- checkpoints ------------------------------------------------------------------------------
+
+    def policy(self) -> SkillPolicy:
+        description = f"{self.config.name} policy, {self.env_steps} env steps ({self.wall_seconds / 60:.1f} min), seed {self.seed}"
+        return SkillPolicy(self.algorithm.actor, self.algorithm.obs_norm, self.config, description)
+
+    def state_dict(self) -> dict:
+        return {
+            "config": self.config.to_json(),
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "env_steps": self.env_steps,
+            "wall_seconds": self.wall_seconds,
+            "learner": self.algorithm.state_dict(),
+            "schedule": self.schedule.state_dict(),
+            "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "policy": self.policy().state_dict(),
+        }
+
+    def save(self) -> Path:
+        return save_checkpoint(self.state_dict(), self.out_dir / "checkpoint.pt")
+
+    def load_state_dict(self, state: dict) -> None:
+        if TrainConfig.from_json(state["config"]) != self.config:
+            raise ValueError("checkpoint was written by a different configuration")
+        self.seed = int(state["seed"])
+        self.iteration = int(state["iteration"])
+        self.env_steps = int(state["env_steps"])
+        self.wall_seconds = float(state["wall_seconds"])
+        self.algorithm.load_state_dict(state["learner"])
+        self.schedule.load_state_dict(state["schedule"])
+        self.rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        # Episodes restart (see the module docstring), reseeded so a resume is reproducible.
+        self.obs = torch.from_numpy(self.world.reset(seed=self.seed * 1_000_003 + self.iteration)).float()
+        self.schedule.steps_in_segment[:] = 0
+        self.episode_reach[:] = 0.0
+
+    @classmethod
+    def resume(cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig = WorldConfig(), checkpoint_every: int = 50) -> "Trainer":
+        state = load_checkpoint(Path(run_dir) / "checkpoint.pt")
+        trainer = cls(TrainConfig.from_json(state["config"]), run_dir, int(state["seed"]), threads, world_config, checkpoint_every)
+        trainer.load_state_dict(state)
+        return trainer

@@ -1,0 +1,67 @@
+"""Rollout storage: preallocated (T, N, ...) tensors with named fields, filled step by step."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import torch
+
+from slim_core.layout import OBS_DIM
+from slim_core.learning.networks import ARM_DIM
+from slim_core.learning.skills import SKILL_DIM
+
+
+@dataclass
+class Rollout:
+    """One iteration's transitions; every field is (T, N, ...).
+
+    ``next_obs`` is the true successor s' of ``obs`` (the world's ``final_obs`` where an episode
+    ended, so never the reset observation), and ``next_skills`` the skill paired with it for
+    bootstrapping: the skill of the next step while the episode goes on, the same skill at an end.
+    """
+
+    obs: torch.Tensor  # (T, N, 42) raw observations s_t
+    skills: torch.Tensor  # (T, N, 6) z_t
+    next_obs: torch.Tensor  # (T, N, 42) s_{t+1}
+    next_skills: torch.Tensor  # (T, N, 6)
+    arm_actions: torch.Tensor  # (T, N, 6) unclipped Gaussian samples
+    gripper_actions: torch.Tensor  # (T, N) 1 = close, 0 = open
+    log_probs: torch.Tensor  # (T, N) log pi(a_t | s_t, z_t) at collection time
+    reach: torch.Tensor  # (T, N) r_reach of the transition (Eq. 4, from the world)
+    safety: torch.Tensor  # (T, N) r_safety = -I(s_{t+1}) (Eq. 6, slim_core.rewards.safety_reward)
+    unsafe: torch.Tensor  # (T, N) I(s_{t+1}) as 0/1
+    terminated: torch.Tensor  # (T, N) 0/1: the episode really ended (no bootstrap)
+    truncated: torch.Tensor  # (T, N) 0/1: cut by the time limit (bootstrap from V(s_{t+1}))
+
+    @classmethod
+    def empty(cls, steps: int, n_envs: int) -> "Rollout":
+        shapes = {
+            "obs": (OBS_DIM,), "next_obs": (OBS_DIM,), "skills": (SKILL_DIM,), "next_skills": (SKILL_DIM,),
+            "arm_actions": (ARM_DIM,),
+        }
+        return cls(**{f.name: torch.zeros((steps, n_envs, *shapes.get(f.name, ()))) for f in fields(cls)})
+
+    @property
+    def steps(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def n_envs(self) -> int:
+        return self.obs.shape[1]
+
+    @property
+    def dones(self) -> torch.Tensor:
+        return torch.maximum(self.terminated, self.truncated)
+
+    def insert(self, t: int, **values: torch.Tensor) -> None:
+        """Write step ``t`` of the named fields (each (N, ...))."""
+        for name, value in values.items():
+            getattr(self, name)[t] = value
+
+    def flat(self, name: str) -> torch.Tensor:
+        """Field ``name`` as (T * N, ...)."""
+        value = getattr(self, name)
+        return value.reshape(-1, *value.shape[2:])
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
