@@ -130,6 +130,8 @@ class PandaWorld:
         self._episode_step = np.zeros(n_envs, dtype=np.int64)
         self._active = np.zeros(n_envs, dtype=np.int64)
         self._gripper_target = np.full(n_envs, panda.FINGER_STROKE)
+        self.control_trace: list[np.ndarray] | None = None
+        """Set to a list to record the (N, nu) controls of every torque update (benchmarks replay them)."""
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -225,6 +227,8 @@ class PandaWorld:
             fingers = self._ctrl[:, self._finger_actuators]
             fingers += np.clip(self._gripper_target[:, None] - fingers, -finger_step, finger_step)
             self._ctrl[:, self._finger_actuators] = fingers
+            if self.control_trace is not None:
+                self.control_trace.append(self._ctrl.copy())
             self._batch.step(nstep=cfg.osc_substeps, stage=_STAGE_VEL)
         self._episode_step += 1
 

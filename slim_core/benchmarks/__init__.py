@@ -1,0 +1,1 @@
+"""Benchmarks behind ``slim bench NAME --json``: each compares against a baseline in the same run."""
