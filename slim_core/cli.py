@@ -16,6 +16,7 @@ import sys
 COMMAND_MODULES = (
     "slim_core.commands.rollout",
     "slim_core.commands.bench",
+    "slim_core.commands.learning",
 )
 
 
