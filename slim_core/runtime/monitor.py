@@ -1,0 +1,162 @@
+"""The safety monitor's decision: forward, clamp or replace each arm command.
+
+The monitor evaluates the same indicator I(s) as training (``slim_core.safety``) twice:
+on the state it observes now (reported as-is) and on the state one control step ahead
+under the command, predicted kinematically: the controller is asked to move the tool by
+the scaled delta, so the joints move by dq = J^+ dx (damped least squares) and the
+tool and joint velocities become displacement / control period. That prediction is
+conservative (the OSC covers at most the commanded delta in one step), so a command whose
+predicted state is safe is forwarded.
+
+Otherwise the arm delta is scaled down (clamped) to the largest fraction on a fixed grid
+whose predicted state is safe; when no fraction is, not even standing still (the state
+itself is already unsafe at rest), the command is replaced by a hold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from slim_core.layout import ACTION, OBS
+from slim_core.runtime.validation import ARM_DIM
+from slim_core.world import model as panda
+from slim_core.world.world import WorldConfig  # before slim_core.safety: safety <-> world import cycle
+from slim_core.safety import CONSTRAINTS, SafetyChecker, SelfCollisionChecker  # noqa: E402,I001
+
+FORWARD, CLAMP, REPLACE = "forward", "clamp", "replace"
+
+
+def hold_action(close_gripper: bool) -> np.ndarray:
+    """(7,) action that keeps the tool where it is; the gripper keeps its last state."""
+    action = np.zeros(ACTION.dim)
+    action[ACTION["gripper"]] = 1.0 if close_gripper else -1.0
+    return action
+
+
+class OneStepPredictor:
+    """Predicts the observation one control step ahead under candidate actions."""
+
+    # Damping of the least-squares inverse (m, rad): keeps dq bounded near singularities.
+    DAMPING = 1e-2
+
+    def __init__(self, model: mujoco.MjModel, config: WorldConfig) -> None:
+        self._model = model
+        self._data = mujoco.MjData(model)
+        self._config = config
+        jid = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        arm = [jid(j) for j in panda.ARM_JOINTS]
+        self._arm_qpos = model.jnt_qposadr[arm]
+        self._arm_dof = model.jnt_dofadr[arm]
+        self._finger_qpos = model.jnt_qposadr[[jid(j) for j in panda.FINGER_JOINTS]]
+        self._tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
+        self._jac = np.zeros((6, model.nv))
+
+    def tool_jacobian(self, joint_pos: np.ndarray) -> np.ndarray:
+        """(6, 7) tool-centre-point Jacobian (linear; angular, world frame) at joint_pos (8,)."""
+        d = self._data
+        d.qpos[self._arm_qpos] = joint_pos[:7]
+        d.qpos[self._finger_qpos] = joint_pos[7] / 2
+        mujoco.mj_kinematics(self._model, d)
+        mujoco.mj_comPos(self._model, d)
+        mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
+        return self._jac[:, self._arm_dof].copy()
+
+    def predict(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """obs (42,), actions (K, 7) -> (K, 42) predicted observations."""
+        cfg = self._config
+        dt = cfg.control_dt
+        twist = np.concatenate(
+            [cfg.max_delta_pos * actions[:, ACTION["arm_pos"]], cfg.max_delta_rot * actions[:, ACTION["arm_rot"]]], axis=1
+        )  # (K, 6) tool displacement in one step
+        jac = self.tool_jacobian(OBS.get(obs, "joint_pos"))
+        # dq = J^T (J J^T + lambda^2 I)^-1 dx, for every candidate at once.
+        inverse = jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
+        dq = twist @ inverse.T  # (K, 7)
+        predicted = np.repeat(obs[None], len(actions), axis=0)
+        joint_pos = predicted[:, OBS["joint_pos"]]
+        joint_pos[:, :7] += dq
+        joint_vel = predicted[:, OBS["joint_vel"]]
+        joint_vel[:, :7] = dq / dt
+        predicted[:, OBS["ee_pos"]] += twist[:, :3]
+        predicted[:, OBS["ee_linvel"]] = twist[:, :3] / dt
+        predicted[:, OBS["ee_angvel"]] = twist[:, 3:] / dt
+        return predicted
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What the monitor does with one command."""
+
+    kind: str
+    """FORWARD (unchanged), CLAMP (arm delta scaled by ``scale``) or REPLACE (hold)."""
+    action: np.ndarray
+    """(7,) the action sent on to the robot."""
+    scale: float
+    """fraction of the requested arm delta that was kept (1 forward, 0 replaced)."""
+    current: dict[str, bool]
+    """constraint -> violated in the observed state (the training indicator, as-is)."""
+    fired: tuple[str, ...]
+    """constraints the requested command would have violated one step ahead."""
+
+    @property
+    def unsafe_now(self) -> bool:
+        return any(self.current.values())
+
+
+class SafetyMonitor:
+    """Decides forward/clamp/replace for commands given the latest observation."""
+
+    def __init__(self, checker: SafetyChecker, predictor: OneStepPredictor, clamp_levels: int = 11) -> None:
+        if clamp_levels < 2:
+            raise ValueError(f"clamp_levels must be >= 2 (1 and 0), got {clamp_levels}")
+        self._checker = checker
+        self._predictor = predictor
+        self._self_collision = SelfCollisionChecker(predictor._model)
+        self.scales = np.linspace(1.0, 0.0, clamp_levels)  # 1.0, 0.9, ..., 0.0
+
+    @classmethod
+    def for_world(cls, model: mujoco.MjModel, config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
+        return cls(SafetyChecker(config.safety), OneStepPredictor(model, config), clamp_levels)
+
+    def evaluate(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """The training indicator's constraints on (K, 42) observations -> {name: (K,) bool}."""
+        return self._checker.evaluate(obs, self._self_collision(OBS.get(obs, "joint_pos")))
+
+    def decide(self, obs: np.ndarray, action: np.ndarray) -> Decision:
+        """obs (42,) latest observation, action (7,) requested -> Decision."""
+        current = {name: bool(v[0]) for name, v in self.evaluate(obs[None]).items()}
+        candidates = np.repeat(action[None], len(self.scales), axis=0)
+        candidates[:, :ARM_DIM] *= self.scales[:, None]
+        predicted = self.evaluate(self._predictor.predict(obs, candidates))
+        unsafe = np.logical_or.reduce([predicted[name] for name in CONSTRAINTS])
+        fired = tuple(name for name in CONSTRAINTS if predicted[name][0])
+        if not unsafe[0]:
+            return Decision(FORWARD, action.copy(), 1.0, current, fired)
+        safe = np.flatnonzero(~unsafe[:-1])  # scales > 0 with a safe prediction
+        if safe.size:
+            k = int(safe[0])
+            return Decision(CLAMP, candidates[k], float(self.scales[k]), current, fired)
+        return Decision(REPLACE, hold_action(action[ACTION["gripper"]][0] > 0), 0.0, current, fired)
+
+
+class CommandWatchdog:
+    """Holds the arm when commands stop arriving: expired once ``timeout_s`` passes without one."""
+
+    def __init__(self, timeout_s: float) -> None:
+        if timeout_s <= 0:
+            raise ValueError(f"command timeout must be > 0 s, got {timeout_s}")
+        self.timeout_s = timeout_s
+        self._last_ns: int | None = None
+
+    def feed(self, now_ns: int) -> None:
+        self._last_ns = now_ns
+
+    def expired(self, now_ns: int) -> bool:
+        return self._last_ns is None or (now_ns - self._last_ns) * 1e-9 > self.timeout_s
+
+    def silence_s(self, now_ns: int) -> float | None:
+        """Seconds since the last command, None before the first."""
+        return None if self._last_ns is None else (now_ns - self._last_ns) * 1e-9

@@ -1,0 +1,113 @@
+"""The simulator side of the graph: one world stepped with the latest command, and the
+numbers that say how well the graph keeps up (rate, observation-to-command latency,
+real-time factor).
+
+Each command is applied for exactly one control step. A step that finds no new command
+holds the tool (zero delta, gripper unchanged) and counts as a missed command: the robot
+never keeps executing an old command because its sender went quiet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from slim_core.layout import ACTION
+from slim_core.runtime.monitor import hold_action
+from slim_core.world.world import PandaWorld, StepResult
+
+
+@dataclass
+class LoopStats:
+    """Wall-clock record of the loop (seconds from any monotonic origin)."""
+
+    step_times: list[float] = field(default_factory=list)
+    command_times: list[float] = field(default_factory=list)
+    """receipt time of the first command after each published observation."""
+    latencies: list[float] = field(default_factory=list)
+    """observation publish -> that first command's receipt (s)."""
+    missed: int = 0
+    """steps taken without a new command (held)."""
+    sim_time: float = 0.0
+    awaiting_since: float | None = None
+    """publish time of the latest observation while no command has answered it yet."""
+
+    def on_publish(self, now: float) -> None:
+        self.awaiting_since = now
+
+    def on_command(self, now: float) -> bool:
+        """Record a command receipt; True when it is the first answer to the latest observation."""
+        if self.awaiting_since is None:
+            return False
+        self.latencies.append(now - self.awaiting_since)
+        self.command_times.append(now)
+        self.awaiting_since = None
+        return True
+
+    def summary(self, requested_hz: float) -> dict[str, float | int]:
+        """Achieved rates over the recorded span, latency percentiles in ms."""
+        steps, cmds = np.asarray(self.step_times), np.asarray(self.command_times)
+        wall = steps[-1] - steps[0] if len(steps) > 1 else float("nan")
+        lat_ms = np.asarray(self.latencies) * 1e3
+        pct = lambda q: float(np.percentile(lat_ms, q)) if lat_ms.size else float("nan")  # noqa: E731
+        return {
+            "requested_control_rate_hz": requested_hz,
+            "step_rate_hz": (len(steps) - 1) / wall if len(steps) > 1 else float("nan"),
+            "control_rate_hz": (len(cmds) - 1) / (cmds[-1] - cmds[0]) if len(cmds) > 1 else float("nan"),
+            "obs_to_cmd_latency_ms_p50": pct(50),
+            "obs_to_cmd_latency_ms_p90": pct(90),
+            "obs_to_cmd_latency_ms_max": float(lat_ms.max()) if lat_ms.size else float("nan"),
+            "steps": len(steps),
+            "commands": len(cmds),
+            "missed_commands": self.missed,
+            "sim_realtime_factor": self.sim_time / wall if len(steps) > 1 else float("nan"),
+        }
+
+
+class SimLoop:
+    """One PandaWorld (n_envs=1) driven by commands as they arrive."""
+
+    def __init__(self, world: PandaWorld) -> None:
+        if world.n_envs != 1:
+            raise ValueError(f"the simulator node drives one world, got n_envs={world.n_envs}")
+        self.world = world
+        self.obs = world.reset()[0]
+        self.stats = LoopStats()
+        self._pending: np.ndarray | None = None
+        self._close_gripper = False
+        self.last_result: StepResult | None = None
+
+    @property
+    def control_dt(self) -> float:
+        return self.world.config.control_dt
+
+    def submit(self, action: np.ndarray, now: float) -> bool:
+        """Queue a validated (7,) action for the next step; True if it answers the latest observation."""
+        self._pending = np.asarray(action, dtype=np.float64)
+        return self.stats.on_command(now)
+
+    def step(self, now: float) -> StepResult:
+        """Advance one control step with the queued command, or hold."""
+        if self._pending is None:
+            action = hold_action(self._close_gripper)
+            self.stats.missed += len(self.stats.step_times) > 0  # the first step has nothing to answer
+        else:
+            action = self._pending
+        self._pending = None
+        self._close_gripper = bool(action[ACTION["gripper"]][0] > 0)
+        result = self.world.step(action[None])
+        self.obs = result.obs[0]
+        self.last_result = result
+        self.stats.step_times.append(now)
+        self.stats.sim_time += self.control_dt
+        return result
+
+    def published(self, now: float) -> None:
+        self.stats.on_publish(now)
+
+    def reset(self, seed: int | None) -> np.ndarray:
+        self.obs = self.world.reset(seed)[0]
+        self._pending = None
+        self._close_gripper = False
+        return self.obs

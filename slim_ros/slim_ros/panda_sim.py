@@ -1,0 +1,148 @@
+"""panda_sim: the MuJoCo Panda world, stepped in real time (or faster), on ROS topics.
+
+Publishes the observation, joint states, tool and cube poses (and /clock) every control
+step; applies each validated arm command for one step (``slim_core.runtime.sim_loop``).
+With ``real_time_factor`` 0 it steps in lockstep with the graph: as soon as the command
+answering the last observation arrives, or after one control period without one.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState, Joy
+from std_msgs.msg import Float64MultiArray, Int64
+
+from slim_core.layout import OBS
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime import topics
+from slim_core.runtime.messages import ERROR, node_status
+from slim_core.runtime.sim_loop import SimLoop
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command
+from slim_core.world.world import PandaWorld, WorldConfig
+from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+
+
+class PandaSim(Node):
+    def __init__(self) -> None:
+        super().__init__("panda_sim")
+        p = self._declare_parameters()
+        config = WorldConfig(n_cubes=p["n_cubes"], control_hz=p["control_hz"], episode_steps=p["episode_steps"])
+        self.loop = SimLoop(PandaWorld(config, n_envs=1, seed=p["seed"]))
+        self.real_time_factor = p["real_time_factor"]
+        self.publish_clock = p["publish_clock"]
+        self.stats_path = p["stats_path"]
+        self.frames = tuple(p["command_frames"])
+        self.stamp_policy = StampPolicy(max_age_s=p["command_max_age_s"])
+        self.sim_time_ns = 0
+
+        self.pub_obs = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
+        self.pub_joints = self.create_publisher(JointState, rec.JOINT_STATES, qos(rec.JOINT_STATES))
+        self.pub_ee = self.create_publisher(PoseStamped, rec.EE_POSE, qos(rec.EE_POSE))
+        self.pub_object = self.create_publisher(PoseStamped, rec.OBJECT_POSE, qos(rec.OBJECT_POSE))
+        self.pub_objects = self.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES))
+        self.pub_clock = self.create_publisher(Clock, rec.CLOCK, qos(rec.CLOCK)) if self.publish_clock else None
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.DIAGNOSTICS))
+        self.create_subscription(Joy, rec.ARM_COMMAND, self.on_command, qos(rec.ARM_COMMAND))
+        self.create_subscription(Int64, topics.RESET, self.on_reset, qos(topics.RESET))
+
+        period = self.loop.control_dt / self.real_time_factor if self.real_time_factor > 0 else self.loop.control_dt
+        self.timer = self.create_timer(period, self.on_timer)
+        self.publish_state()
+        mode = f"{self.real_time_factor:g}x real time" if self.real_time_factor > 0 else "lockstep (unthrottled)"
+        self.get_logger().info(f"panda_sim ready: {config.control_hz:g} Hz control, {mode}, {config.n_cubes} cube(s)")
+
+    def _declare_parameters(self) -> dict:
+        def declare(name, default, description, **ranges):
+            return self.declare_parameter(name, default, ParameterDescriptor(description=description, **ranges)).value
+
+        return {
+            "control_hz": declare("control_hz", 20.0, "control steps per simulated second",
+                                  floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]),
+            "real_time_factor": declare("real_time_factor", 1.0, "simulated / wall time; 0 = lockstep, as fast as the graph answers",
+                                        floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]),
+            "n_cubes": declare("n_cubes", 1, "cubes on the table", integer_range=[IntegerRange(from_value=1, to_value=8)]),
+            "seed": declare("seed", 0, "random seed of the world's resets"),
+            "episode_steps": declare("episode_steps", 200, "control steps before the world resets itself",
+                                     integer_range=[IntegerRange(from_value=1, to_value=2**31 - 1)]),
+            "publish_clock": declare("publish_clock", False, "publish /clock (simulation time) for nodes with use_sim_time"),
+            "command_frames": declare("command_frames", ["world"], "frame_ids accepted on arm commands"),
+            "command_max_age_s": declare("command_max_age_s", 0.25, "arm commands stamped longer ago are stale",
+                                         floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]),
+            "stats_path": declare("stats_path", "", "write loop statistics (rate, latency) as JSON here on shutdown"),
+        }
+
+    # ------------------------------------------------------------------ callbacks
+    def on_command(self, msg: Joy) -> None:
+        now = self.get_clock().now().nanoseconds
+        try:
+            action = validate_arm_command(
+                msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now,
+                frame_id=msg.header.frame_id, frames=self.frames, stamp_policy=self.stamp_policy,
+            )
+        except InvalidMessage as error:
+            self.reject(str(error))
+            return
+        answers_latest = self.loop.submit(action, time.perf_counter())
+        if answers_latest and self.real_time_factor == 0:
+            self.advance()
+
+    def on_timer(self) -> None:
+        if self.real_time_factor == 0 and self.loop.stats.awaiting_since is not None:
+            # Lockstep: only step on the timer when the graph did not answer within a period.
+            since = time.perf_counter() - self.loop.stats.awaiting_since
+            if since < self.loop.control_dt:
+                return
+        self.advance()
+
+    def on_reset(self, msg: Int64) -> None:
+        self.loop.reset(None if msg.data < 0 else int(msg.data))
+        self.get_logger().info(f"world reset (seed {msg.data})")
+        self.publish_state()
+
+    # ------------------------------------------------------------------ helpers
+    def advance(self) -> None:
+        self.loop.step(time.perf_counter())
+        self.publish_state()
+
+    def publish_state(self) -> None:
+        world, obs = self.loop.world, self.loop.obs
+        if self.publish_clock:
+            stamp = int(round(float(world.time[0]) * 1e9))
+            self.pub_clock.publish(to_msg(Clock, m.clock(stamp)))
+        else:
+            stamp = self.get_clock().now().nanoseconds
+        self.pub_joints.publish(to_msg(JointState, m.joint_state(stamp, world.joint_names, world.joint_positions()[0], world.joint_velocities()[0])))
+        self.pub_ee.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "ee_pos"), OBS.get(obs, "ee_quat"))))
+        self.pub_object.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "object_pos"), OBS.get(obs, "object_quat"))))
+        self.pub_objects.publish(to_msg(PoseArray, m.pose_array(stamp, world.object_poses()[0])))
+        # The observation goes last: the executor answers it at once, the rest is already out.
+        self.loop.published(time.perf_counter())
+        self.pub_obs.publish(to_msg(Float64MultiArray, m.observation(obs)))
+
+    def reject(self, reason: str) -> None:
+        self.get_logger().error(f"dropped arm command: {reason}")
+        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.get_clock().now().nanoseconds, self.get_name(), ERROR, reason)))
+
+    def close(self) -> None:
+        summary = self.loop.stats.summary(self.loop.world.config.control_hz)
+        if self.stats_path:
+            Path(self.stats_path).write_text(json.dumps(summary, indent=2))
+        self.get_logger().info("loop statistics: " + json.dumps(summary))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(PandaSim, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

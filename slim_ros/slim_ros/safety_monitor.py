@@ -1,0 +1,143 @@
+"""safety_monitor: the gate between the skill executor and the robot.
+
+Every requested arm command is validated, then forwarded, clamped or replaced by a hold so
+that the state one control step ahead stays safe under the training indicator I(s)
+(``slim_core.runtime.monitor``). Publishes the indicator of the observed state and the
+decision on /slim/safety; holds the arm when requests stop arriving.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import Joy
+from std_msgs.msg import Float64MultiArray
+
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime import topics
+from slim_core.runtime.messages import ERROR, OK, WARN, joy_command, node_status
+from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command, validate_observation
+from slim_core.world.model import SceneSpec, build_model
+from slim_core.world.world import WorldConfig
+from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+
+DECISION_STATUS = "safety_monitor/decision"
+_LEVEL = {FORWARD: OK, CLAMP: WARN}
+
+
+class SafetyMonitorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("safety_monitor")
+        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
+            name, default, ParameterDescriptor(description=text, **kw)).value
+        control_hz = declare("control_hz", 20.0, "control rate of the world (prediction horizon, hold rate)",
+                             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
+        timeout_s = declare("command_timeout_s", 0.25, "hold the arm after this long without a command",
+                            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=60.0)])
+        max_age_s = declare("command_max_age_s", 0.25, "commands stamped longer ago are stale",
+                            floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)])
+        self.frames = tuple(declare("command_frames", ["world"], "frame_ids accepted on arm commands"))
+        clamp_levels = declare("clamp_levels", 11, "fractions of the requested delta tried when clamping (1 ... 0)",
+                               integer_range=[IntegerRange(from_value=2, to_value=101)])
+
+        config = WorldConfig(control_hz=control_hz)
+        self.monitor = SafetyMonitor.for_world(build_model(SceneSpec(physics_dt=config.physics_dt)), config, clamp_levels)
+        self.watchdog = CommandWatchdog(timeout_s)
+        self.stamp_policy = StampPolicy(max_age_s=max_age_s)
+        self.obs: np.ndarray | None = None
+        self.holding_reported = False
+        self.close_gripper = False
+
+        self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
+        self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.DIAGNOSTICS))
+        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
+        self.create_subscription(Joy, topics.ARM_COMMAND_REQUEST, self.on_request, qos(topics.ARM_COMMAND_REQUEST))
+        self.create_timer(1.0 / control_hz, self.on_watchdog)
+        self.get_logger().info(f"safety_monitor ready: hold after {timeout_s:g} s without commands")
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def on_observation(self, msg: Float64MultiArray) -> None:
+        try:
+            self.obs = validate_observation(msg.data)
+        except InvalidMessage as error:
+            self.report(ERROR, f"dropped observation: {error}")
+
+    def on_request(self, msg: Joy) -> None:
+        now = self.now_ns()
+        try:
+            action = validate_arm_command(
+                msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now,
+                frame_id=msg.header.frame_id, frames=self.frames, stamp_policy=self.stamp_policy,
+            )
+        except InvalidMessage as error:
+            self.report(ERROR, f"dropped arm command: {error}")
+            return
+        if self.obs is None:
+            self.report(WARN, "no observation yet: cannot judge commands, holding")
+            return
+        self.watchdog.feed(now)
+        self.holding_reported = False
+        decision = self.monitor.decide(self.obs, action)
+        self.close_gripper = bool(decision.action[-1] > 0)
+        # Keep the request's stamp: downstream, staleness refers to the observation it answers.
+        self.pub_cmd.publish(to_msg(Joy, joy_command(stamp_ns(msg.header.stamp), decision.action, msg.header.frame_id)))
+        self.publish_safety(now, decision)
+        if decision.kind != FORWARD:
+            self.get_logger().warning(self.describe(decision))
+
+    def on_watchdog(self) -> None:
+        now = self.now_ns()
+        if not self.watchdog.expired(now):
+            return
+        if not self.holding_reported:
+            silence = self.watchdog.silence_s(now)
+            why = "no command received yet" if silence is None else f"no command for {silence:.2f} s"
+            self.report(WARN, f"{why}: holding the arm")
+            self.holding_reported = True
+        self.pub_cmd.publish(to_msg(Joy, joy_command(now, hold_action(self.close_gripper), self.frames[0])))
+
+    @staticmethod
+    def describe(decision: Decision) -> str:
+        fired = ", ".join(decision.fired) or "none"
+        if decision.kind == FORWARD:
+            return "forwarded"
+        if decision.kind == CLAMP:
+            return f"clamped to {decision.scale:.0%} of the requested delta (would fire: {fired})"
+        return f"replaced by a hold (would fire: {fired}; no safe fraction of the command)"
+
+    def publish_safety(self, now: int, decision: Decision) -> None:
+        data = m.safety(now, decision.current, decision.unsafe_now)
+        data["status"].append({
+            "level": _LEVEL.get(decision.kind, ERROR),
+            "name": DECISION_STATUS,
+            "message": self.describe(decision),
+            "hardware_id": "panda",
+            "values": [
+                {"key": "decision", "value": decision.kind},
+                {"key": "scale", "value": f"{decision.scale:.3f}"},
+                {"key": "fired", "value": ",".join(decision.fired)},
+            ],
+        })
+        self.pub_safety.publish(to_msg(DiagnosticArray, data))
+
+    def report(self, level: int, message: str) -> None:
+        log = self.get_logger().error if level == ERROR else self.get_logger().warning
+        log(message)
+        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.now_ns(), self.get_name(), level, message)))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SafetyMonitorNode, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

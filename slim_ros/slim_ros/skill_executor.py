@@ -1,0 +1,91 @@
+"""skill_executor: runs the skill policy pi(a | s, z) on every observation.
+
+Subscribes to the observation and the skill vector z; publishes one arm command per
+observation, stamped with the time the observation arrived, to the safety monitor.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from sensor_msgs.msg import Joy
+from std_msgs.msg import Float64MultiArray
+
+from slim_core.learning.policy import SkillPolicy, default_policy_path
+from slim_core.recording import topics as rec
+from slim_core.recording.topics import WORLD_FRAME
+from slim_core.runtime import topics
+from slim_core.runtime.executor import SkillExecutor
+from slim_core.runtime.messages import ERROR, joy_command, node_status
+from slim_core.runtime.validation import InvalidMessage
+from slim_ros.plumbing import qos, run, to_msg
+
+
+class SkillExecutorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("skill_executor")
+        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
+            name, default, ParameterDescriptor(description=text, **kw)).value
+        policy_path = declare("policy_path", "", "skill policy file; empty = the shipped policies/slim/policy.pt")
+        initial_skill = declare("initial_skill", [0.0], "skill z to start with (6 values); [0.0] = wait for /slim/skill")
+        deterministic = declare("deterministic", True, "act with the policy's mean instead of sampling")
+        torch_threads = declare("torch_threads", 1, "CPU threads for inference (batch 1 gains nothing from more)",
+                                integer_range=[IntegerRange(from_value=1, to_value=64)])
+        self.frame_id = declare("frame_id", WORLD_FRAME, "frame_id of the published commands")
+
+        torch.set_num_threads(torch_threads)
+        self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic)
+        self.pub_cmd = self.create_publisher(Joy, topics.ARM_COMMAND_REQUEST, qos(topics.ARM_COMMAND_REQUEST))
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.DIAGNOSTICS))
+        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
+        self.create_subscription(Float64MultiArray, rec.SKILL, self.on_skill, qos(rec.SKILL))
+        if list(initial_skill) != [0.0]:
+            self._select(initial_skill)
+        self.get_logger().info(f"skill_executor ready: {self.executor_core.policy.description}")
+
+    def _load_policy(self, path: str) -> SkillPolicy:
+        path = Path(path) if path else default_policy_path()
+        if path.exists():
+            return SkillPolicy.load(path)
+        if self.get_parameter("policy_path").value:
+            raise FileNotFoundError(f"policy_path {path} does not exist")
+        self.get_logger().warning(f"no shipped policy at {path}: running an UNTRAINED policy (random-looking motions)")
+        return SkillPolicy.untrained(seed=0)
+
+    def on_skill(self, msg: Float64MultiArray) -> None:
+        self._select(msg.data)
+
+    def _select(self, values) -> None:
+        try:
+            z = self.executor_core.set_skill(values)
+        except InvalidMessage as error:
+            self.reject(f"dropped skill vector: {error}")
+            return
+        self.get_logger().info("skill z = [" + ", ".join(f"{v:+.3f}" for v in z) + "]")
+
+    def on_observation(self, msg: Float64MultiArray) -> None:
+        received = self.get_clock().now().nanoseconds
+        try:
+            action = self.executor_core.act(msg.data)
+        except InvalidMessage as error:
+            self.reject(f"dropped observation: {error}")
+            return
+        if action is not None:
+            self.pub_cmd.publish(to_msg(Joy, joy_command(received, action, self.frame_id)))
+
+    def reject(self, reason: str) -> None:
+        self.get_logger().error(reason)
+        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.get_clock().now().nanoseconds, self.get_name(), ERROR, reason)))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SkillExecutorNode, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
