@@ -1,0 +1,67 @@
+"""Operational space control and grasping in the real MuJoCo world."""
+
+import numpy as np
+import pytest
+
+from slim_core.layout import OBS
+from slim_core.world import PandaWorld, WorldConfig
+from slim_core.world.rotations import quat_to_mat
+
+
+@pytest.fixture()
+def world():
+    return PandaWorld(WorldConfig(), n_envs=1, seed=3, n_threads=1)
+
+
+def _hold(world, action, steps):
+    for _ in range(steps):
+        result = world.step(np.asarray(action, dtype=float)[None])
+    return result
+
+
+def test_held_x_delta_moves_tool_along_x(world):
+    start = OBS.get(world.observe(), "ee_pos")[0].copy()
+    result = _hold(world, [1, 0, 0, 0, 0, 0, -1], 8)
+    moved = OBS.get(result.obs, "ee_pos")[0] - start
+    commanded = 8 * world.config.max_delta_pos  # 0.24 m
+    assert moved[0] == pytest.approx(commanded, rel=0.2)
+    assert np.linalg.norm(moved[1:]) < 0.1 * moved[0]  # small off-axis drift
+
+
+def test_rotation_delta_rotates_tool_about_world_z(world):
+    r0 = quat_to_mat(OBS.get(world.observe(), "ee_quat")[0])
+    result = _hold(world, [0, 0, 0, 0, 0, 1, -1], 4)
+    r1 = quat_to_mat(OBS.get(result.obs, "ee_quat")[0])
+    delta = r1 @ r0.T
+    angle = np.arccos(np.clip((np.trace(delta) - 1) / 2, -1, 1))
+    axis = np.array([delta[2, 1] - delta[1, 2], delta[0, 2] - delta[2, 0], delta[1, 0] - delta[0, 1]]) / (2 * np.sin(angle))
+    assert angle == pytest.approx(4 * world.config.max_delta_rot, rel=0.25)
+    assert axis @ np.array([0, 0, 1]) > 0.98
+
+
+def test_zero_action_holds_pose_for_seconds(world):
+    start = OBS.get(world.observe(), "ee_pos")[0].copy()
+    result = _hold(world, np.zeros(7), 100)  # 5 s at 20 Hz
+    assert np.linalg.norm(OBS.get(result.obs, "ee_pos")[0] - start) < 2e-3
+    assert np.linalg.norm(OBS.get(result.obs, "ee_linvel")[0]) < 1e-2
+
+
+def test_scripted_reach_close_lift_lifts_cube(world):
+    world.set_object_poses([0], np.array([[[0.52, -0.04, 0.025, 1, 0, 0, 0]]]))
+    obs = world.observe()
+    cube = OBS.get(obs, "object_pos")[0].copy()
+
+    def go(target, grip, steps):
+        nonlocal obs
+        for _ in range(steps):
+            a = np.zeros(7)
+            a[:3] = np.clip((target - OBS.get(obs, "ee_pos")[0]) / world.config.max_delta_pos, -1, 1)
+            a[6] = grip
+            obs = world.step(a[None]).obs
+
+    go(cube + [0, 0, 0.12], -1, 25)
+    go(cube, -1, 25)
+    go(cube, 1, 12)  # close
+    assert OBS.get(obs, "joint_pos")[0, 7] == pytest.approx(0.05, abs=0.006)  # fingers stopped by the cube
+    go(cube + [0, 0, 0.25], 1, 40)
+    assert OBS.get(obs, "object_pos")[0, 2] - cube[2] >= 0.10
