@@ -1,0 +1,343 @@
+"""rosbag2-compatible bags: a folder with ``metadata.yaml`` and one cdr-encoded ``.mcap`` file.
+
+``BagWriter`` is the one recorder of slim: plain-Python rollouts hand it message dicts
+(``write``), the ROS recorder node hands it the raw CDR bytes rclpy received (``write_raw``).
+Messages are grouped in zstd-compressed MCAP chunks; a chunk is closed and handed to the OS
+whenever ``flush_period_s`` has passed since the last one, so killing the recording process
+(even with SIGKILL) loses at most that much data. A bag whose process died has no MCAP summary
+or footer; ``BagReader(..., allow_truncated=True)`` reads its complete chunks.
+
+``BagReader`` reads a bag folder or a bare ``.mcap`` file, checks every schema it holds against
+``msgs_schemas/`` and decodes messages with rosbags' Jazzy type store. Problems raise
+``BagError`` with one line that names the file.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mcap.exceptions import EndOfFile
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from slim_core.recording import cdr
+from slim_core.recording.schemas import SchemaError, check_schema, schema_text
+from slim_core.recording.topics import MSGTYPES, TOPICS, Qos, topic
+
+ROSBAG2_VERSION = 9
+_INFINITE = (9223372036, 854775807)  # rosbag2's "unspecified" duration (sec, nsec)
+
+
+class BagError(ValueError):
+    """A bag that cannot be read as slim expects; the message is one line naming the file."""
+
+
+@cache
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+@cache
+def type_hash(msgtype: str) -> str:
+    """RIHS01 type description hash, as rosbag2 Jazzy stores it."""
+    return _typestore().hash_rihs01(msgtype)
+
+
+def qos_profiles(qos: Qos) -> list[dict[str, Any]]:
+    """rosbag2 (metadata version 9) description of the offered QoS."""
+    return [
+        {
+            "history": "keep_last",
+            "depth": qos.depth,
+            "reliability": qos.reliability,
+            "durability": qos.durability,
+            "deadline": dict(zip(("sec", "nsec"), _INFINITE)),
+            "lifespan": dict(zip(("sec", "nsec"), _INFINITE)),
+            "liveliness": "automatic",
+            "liveliness_lease_duration": dict(zip(("sec", "nsec"), _INFINITE)),
+            "avoid_ros_namespace_conventions": False,
+        }
+    ]
+
+
+@dataclass
+class _Channel:
+    id: int
+    msgtype: str
+    qos: Qos
+    count: int = 0
+
+
+class BagWriter:
+    """Writes one bag folder. Use as a context manager, or call ``close()``.
+
+    Args:
+        path: the bag folder to create (must not exist or be empty).
+        flush_period_s: at most this much wall-clock time of data sits in memory.
+        chunk_size: a chunk is also closed when it exceeds this many bytes.
+    """
+
+    def __init__(self, path: str | Path, *, flush_period_s: float = 0.5, chunk_size: int = 1 << 20) -> None:
+        self.path = Path(path)
+        if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
+            raise ValueError(f"{self.path}: already exists; choose a new bag folder")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.mcap_path = self.path / f"{self.path.name}_0.mcap"
+        self.flush_period_s = flush_period_s
+        self._stream = self.mcap_path.open("wb")
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self._writer.start(profile="ros2", library="slim")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, _Channel] = {}
+        self._start_ns: int | None = None
+        self._end_ns = 0
+        self._last_flush = time.monotonic()
+        self.closed = False
+        self._write_metadata()  # an interrupted bag still has a (message-less) metadata.yaml
+
+    def add_topic(self, name: str, msgtype: str | None = None, qos: Qos | None = None) -> None:
+        """Register a topic; ``write``/``write_raw`` do it on first use of a table topic.
+
+        Type and QoS default to the topic table's; other topics (the ROS graph's own) need
+        ``msgtype``, which must be one of the types in ``msgs_schemas/``.
+        """
+        if name in self._channels:
+            if msgtype is not None and msgtype != self._channels[name].msgtype:
+                raise ValueError(f"{name} is recorded as {self._channels[name].msgtype}, not {msgtype}")
+            return
+        entry = TOPICS.get(name)
+        if msgtype is None:
+            msgtype = topic(name).msgtype
+        qos = qos or (entry.qos if entry is not None else Qos())
+        if msgtype not in self._schemas:
+            self._schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", schema_text(msgtype).encode())
+        metadata = {
+            "offered_qos_profiles": yaml.safe_dump(qos_profiles(qos), sort_keys=False),
+            "topic_type_hash": type_hash(msgtype),
+        }
+        channel_id = self._writer.register_channel(name, "cdr", self._schemas[msgtype], metadata)
+        self._channels[name] = _Channel(channel_id, msgtype, qos)
+
+    def write(self, name: str, message: Mapping[str, Any], stamp_ns: int) -> None:
+        """Encode a message dict (``slim_core.recording.messages``) and write it at ``stamp_ns``."""
+        channel = self._channels.get(name)
+        if channel is None:
+            self.add_topic(name)
+            channel = self._channels[name]
+        self._add(channel, cdr.encode(channel.msgtype, message), stamp_ns)
+
+    def write_raw(self, name: str, msgtype: str, data: bytes, stamp_ns: int) -> None:
+        """Write already-serialized CDR bytes (e.g. from an rclpy raw subscription)."""
+        channel = self._channels.get(name)
+        if channel is None or channel.msgtype != msgtype:
+            self.add_topic(name, msgtype)  # raises on a type change
+            channel = self._channels[name]
+        self._add(channel, bytes(data), stamp_ns)
+
+    def _add(self, channel: _Channel, data: bytes, stamp_ns: int) -> None:
+        if self.closed:
+            raise ValueError(f"{self.path}: bag is closed")
+        stamp_ns = int(stamp_ns)
+        self._writer.add_message(channel.id, log_time=stamp_ns, data=data, publish_time=stamp_ns, sequence=channel.count)
+        channel.count += 1
+        if self._start_ns is None:
+            self._start_ns = stamp_ns
+        self._start_ns = min(self._start_ns, stamp_ns)
+        self._end_ns = max(self._end_ns, stamp_ns)
+        if time.monotonic() - self._last_flush >= self.flush_period_s:
+            self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and hand it to the OS (call from a timer when messages are rare)."""
+        self._writer.flush()
+        self._last_flush = time.monotonic()
+
+    @property
+    def message_count(self) -> int:
+        return sum(c.count for c in self._channels.values())
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self._writer.finish()
+        self._stream.close()
+        self.closed = True
+        self._write_metadata()
+
+    def _write_metadata(self) -> None:
+        start = self._start_ns or 0
+        duration = max(0, self._end_ns - start)
+        count = self.message_count
+        info = {
+            "version": ROSBAG2_VERSION,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": count,
+            "topics_with_message_count": [
+                {
+                    "topic_metadata": {
+                        "name": name,
+                        "type": channel.msgtype,
+                        "serialization_format": "cdr",
+                        "offered_qos_profiles": qos_profiles(channel.qos),
+                        "type_description_hash": type_hash(channel.msgtype),
+                    },
+                    "message_count": channel.count,
+                }
+                for name, channel in self._channels.items()
+            ],
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [self.mcap_path.name],
+            "files": [
+                {
+                    "path": self.mcap_path.name,
+                    "starting_time": {"nanoseconds_since_epoch": start},
+                    "duration": {"nanoseconds": duration},
+                    "message_count": count,
+                }
+            ],
+            "custom_data": {"writer": "slim", "complete": str(self.closed).lower()},
+            "ros_distro": "jazzy",
+        }
+        tmp = self.path / "metadata.yaml.tmp"
+        tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False))
+        tmp.replace(self.path / "metadata.yaml")
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    stamp_ns: int
+    msgtype: str
+    data: bytes
+
+    def decode(self) -> Any:
+        """The message as a rosbags dataclass (ROS attribute names)."""
+        return _typestore().deserialize_cdr(self.data, self.msgtype)
+
+
+class BagReader:
+    """All messages of one bag, in recorded order.
+
+    Args:
+        path: a bag folder (``metadata.yaml`` + ``.mcap``) or an ``.mcap`` file.
+        allow_truncated: read the complete chunks of a bag whose recording was interrupted,
+            instead of refusing it. ``truncated`` then says whether the end was missing.
+    """
+
+    def __init__(self, path: str | Path, *, allow_truncated: bool = False) -> None:
+        self.path = Path(path)
+        self.mcap_path = self._find_mcap(self.path)
+        self.truncated = False
+        self.topics: dict[str, str] = {}  # topic -> msgtype
+        self._messages: list[BagMessage] = []
+        self._read(allow_truncated)
+
+    @staticmethod
+    def _find_mcap(path: Path) -> Path:
+        if path.is_file():
+            return path
+        if not path.is_dir():
+            raise BagError(f"{path}: no such bag folder or .mcap file")
+        metadata = path / "metadata.yaml"
+        if metadata.is_file():
+            try:
+                info = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]
+                files = info["relative_file_paths"]
+            except (yaml.YAMLError, KeyError, TypeError) as error:
+                raise BagError(f"{metadata}: not a rosbag2 metadata file ({type(error).__name__})") from None
+            if len(files) != 1:
+                raise BagError(f"{metadata}: slim reads single-file bags, this one lists {len(files)} files")
+            candidate = path / files[0]
+            if not candidate.is_file():
+                raise BagError(f"{metadata}: lists {files[0]}, which is missing")
+            return candidate
+        found = sorted(path.glob("*.mcap"))
+        if len(found) != 1:
+            raise BagError(f"{path}: expected one .mcap file in the bag folder, found {len(found)}")
+        return found[0]
+
+    def _read(self, allow_truncated: bool) -> None:
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, tuple[str, str]] = {}
+        where = self.mcap_path
+        try:
+            with self.mcap_path.open("rb") as stream:
+                reader = StreamReader(stream, validate_crcs=True, record_size_limit=1 << 30)
+                for record in reader.records:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = self._channel(record, schemas)
+                    elif isinstance(record, Message):
+                        name, msgtype = channels[record.channel_id]
+                        self._messages.append(BagMessage(name, record.log_time, msgtype, record.data))
+        except EndOfFile:
+            if not allow_truncated:
+                raise BagError(
+                    f"{where}: truncated after {len(self._messages)} messages (recording interrupted?); "
+                    "pass --allow-truncated to read its complete chunks"
+                ) from None
+            self.truncated = True
+        except BagError:
+            raise
+        except Exception as error:  # mcap, zstd and struct each raise their own types on garbage
+            raise BagError(f"{where}: corrupt MCAP ({type(error).__name__}: {error})".splitlines()[0]) from None
+
+    def _channel(self, record: Channel, schemas: dict[int, Schema]) -> tuple[str, str]:
+        schema = schemas.get(record.schema_id)
+        if schema is None or record.message_encoding != "cdr":
+            raise BagError(f"{self.mcap_path}: topic {record.topic} is not cdr with a ros2msg schema")
+        if schema.name in MSGTYPES:
+            try:
+                check_schema(schema.data.decode(), schema.name)
+            except SchemaError as error:
+                raise BagError(f"{self.mcap_path}: topic {record.topic}: {error}") from None
+        self.topics[record.topic] = schema.name
+        return record.topic, schema.name
+
+    def __len__(self) -> int:
+        return len(self._messages)
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+        wanted = None if topics is None else set(topics)
+        return (m for m in self._messages if wanted is None or m.topic in wanted)
+
+    def counts(self) -> dict[str, int]:
+        counts: dict[str, int] = defaultdict(int)
+        for message in self._messages:
+            counts[message.topic] += 1
+        return dict(counts)
+
+    def require(self, topics: Iterable[str]) -> None:
+        """BagError naming the first of ``topics`` without messages or of another type than the table's."""
+        counts = self.counts()
+        for name in topics:
+            expected = topic(name).msgtype
+            if name in self.topics and self.topics[name] != expected:
+                raise BagError(f"{self.mcap_path}: topic {name} has type {self.topics[name]}, slim expects {expected}")
+            if not counts.get(name):
+                present = ", ".join(sorted(counts)) or "none"
+                raise BagError(f"{self.mcap_path}: no messages on {name} (topics present: {present})")
+
+    def decoded(self, name: str) -> list[tuple[int, Any]]:
+        """(stamp_ns, decoded message) of every message on ``name``."""
+        return [(m.stamp_ns, m.decode()) for m in self.messages([name])]

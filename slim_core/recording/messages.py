@@ -1,0 +1,199 @@
+"""Conversions between slim's arrays and ROS messages, in one place.
+
+Builders return ROS-shaped plain dicts (field names and nesting exactly as the ROS message), so
+one conversion serves both sides: the bag writer encodes them to CDR (``slim_core.recording.cdr``)
+and the ROS nodes copy them into rclpy messages with ``fill_ros_message``. Readers take any
+object with the ROS attributes (rosbags-decoded messages, rclpy messages) and return arrays.
+
+Quaternions are (w, x, y, z) in slim (``slim_core.layout``) and (x, y, z, w) in ROS; the swap
+happens here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import importlib
+from functools import cache
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from slim_core.layout import ACTION, OBS
+from slim_core.recording.topics import WORLD_FRAME
+
+Msg = dict[str, Any]
+
+SAFETY_STATUS_NAME = "slim/safety"
+UNSAFE_KEY = "unsafe"
+OK, ERROR = 0, 2  # diagnostic_msgs/DiagnosticStatus levels
+
+
+def stamp(stamp_ns: int) -> Msg:
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return {"sec": sec, "nanosec": nanosec}
+
+
+def stamp_to_ns(time: Any) -> int:
+    return int(time.sec) * 1_000_000_000 + int(time.nanosec)
+
+
+def header(stamp_ns: int, frame_id: str = WORLD_FRAME) -> Msg:
+    return {"stamp": stamp(stamp_ns), "frame_id": frame_id}
+
+
+def pose(position: np.ndarray, quat_wxyz: np.ndarray) -> Msg:
+    x, y, z = (float(v) for v in position)
+    qw, qx, qy, qz = (float(v) for v in quat_wxyz)
+    return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
+
+
+def pose_stamped(stamp_ns: int, position: np.ndarray, quat_wxyz: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
+    return {"header": header(stamp_ns, frame_id), "pose": pose(position, quat_wxyz)}
+
+
+def pose_array(stamp_ns: int, poses: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
+    """``poses`` (n, 7): position + (w, x, y, z) quaternion per row."""
+    return {"header": header(stamp_ns, frame_id), "poses": [pose(p[:3], p[3:7]) for p in poses]}
+
+
+def point_stamped(stamp_ns: int, point: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
+    x, y, z = (float(v) for v in point)
+    return {"header": header(stamp_ns, frame_id), "point": {"x": x, "y": y, "z": z}}
+
+
+def path(stamp_ns: int, points: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
+    """A nav_msgs/Path through ``points`` (n, 3), identity orientations."""
+    identity = np.array([1.0, 0.0, 0.0, 0.0])
+    return {
+        "header": header(stamp_ns, frame_id),
+        "poses": [pose_stamped(stamp_ns, p, identity, frame_id) for p in points],
+    }
+
+
+def joint_state(stamp_ns: int, names: Sequence[str], positions: np.ndarray, velocities: np.ndarray) -> Msg:
+    return {
+        "header": header(stamp_ns, ""),
+        "name": list(names),
+        "position": np.asarray(positions, dtype=np.float64),
+        "velocity": np.asarray(velocities, dtype=np.float64),
+        "effort": np.zeros(0),
+    }
+
+
+def float64_array(values: np.ndarray, fields: Sequence[tuple[str, int]]) -> Msg:
+    """Float64MultiArray whose layout dims name consecutive fields of ``values``.
+
+    slim uses one dim per field (label, size, stride = size), read back by ``array_fields``;
+    the dims are a table of contents, not nested array dimensions.
+    """
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    layout = _layout(tuple(fields))
+    if layout["size"] != len(values):
+        raise ValueError(f"fields {list(fields)} cover {layout['size']} values, got {len(values)}")
+    return {"layout": layout["layout"], "data": values}
+
+
+@cache
+def _layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
+    """One shared (read-only) layout dict per field table, so the CDR encoder can cache its bytes."""
+    dims = [{"label": label, "size": size, "stride": size} for label, size in fields]
+    return {"layout": {"dim": dims, "data_offset": 0}, "size": sum(size for _, size in fields)}
+
+
+def observation(obs: np.ndarray) -> Msg:
+    """The 42-D observation, one dim per ``OBS`` field."""
+    return float64_array(obs, OBS.fields)
+
+
+def arm_command(action: np.ndarray) -> Msg:
+    return float64_array(action, ACTION.fields)
+
+
+def skill(z: np.ndarray) -> Msg:
+    return float64_array(z, (("z", len(z)),))  # len(z) is the skill dimension (6)
+
+
+def rewards(components: Mapping[str, float]) -> Msg:
+    """Reward components, one single-value dim each (e.g. reach, safety, discovery)."""
+    return float64_array(np.fromiter(components.values(), dtype=np.float64), tuple((k, 1) for k in components))
+
+
+def safety(stamp_ns: int, constraints: Mapping[str, bool], unsafe: bool) -> Msg:
+    """DiagnosticArray with one status: level ERROR when I(s)=1, one key per constraint."""
+    fired = [name for name, value in constraints.items() if value]
+    values = [{"key": UNSAFE_KEY, "value": str(bool(unsafe)).lower()}]
+    values += [{"key": name, "value": str(bool(value)).lower()} for name, value in constraints.items()]
+    status = {
+        "level": ERROR if unsafe else OK,
+        "name": SAFETY_STATUS_NAME,
+        "message": ("unsafe: " + ", ".join(fired)) if unsafe else "safe",
+        "hardware_id": "panda",
+        "values": values,
+    }
+    return {"header": header(stamp_ns), "status": [status]}
+
+
+def clock(stamp_ns: int) -> Msg:
+    return {"clock": stamp(stamp_ns)}
+
+
+# --- readers: any object with ROS attributes -> arrays ---------------------------------------
+
+
+def array_fields(msg: Any) -> dict[str, np.ndarray]:
+    """The named fields of a Float64MultiArray written by ``float64_array``."""
+    data = np.asarray(msg.data, dtype=np.float64)
+    fields, start = {}, int(msg.layout.data_offset)
+    for dim in msg.layout.dim:
+        fields[dim.label] = data[start : start + int(dim.size)]
+        start += int(dim.size)
+    if start != len(data):
+        raise ValueError(f"layout dims cover {start} values but the array holds {len(data)}")
+    return fields
+
+
+def pose_to_array(pose_msg: Any) -> np.ndarray:
+    """(7,) position + (w, x, y, z) quaternion of a geometry_msgs/Pose."""
+    p, q = pose_msg.position, pose_msg.orientation
+    return np.array([p.x, p.y, p.z, q.w, q.x, q.y, q.z])
+
+
+def point_to_array(point_msg: Any) -> np.ndarray:
+    return np.array([point_msg.x, point_msg.y, point_msg.z])
+
+
+def safety_from_diagnostics(msg: Any) -> tuple[bool, dict[str, bool]]:
+    """(unsafe, {constraint: fired}) of a DiagnosticArray written by ``safety``."""
+    for status in msg.status:
+        if status.name == SAFETY_STATUS_NAME:
+            flags = {pair.key: pair.value == "true" for pair in status.values}
+            unsafe = flags.pop(UNSAFE_KEY)
+            return unsafe, flags
+    raise ValueError(f"no {SAFETY_STATUS_NAME!r} status in the DiagnosticArray")
+
+
+# --- ROS side --------------------------------------------------------------------------------
+
+
+def fill_ros_message(msg: Any, data: Mapping[str, Any]) -> Any:
+    """Copy a ROS-shaped dict into an rclpy message instance (nested messages and sequences of
+    messages included) and return it. Uses only the generated message classes, not rclpy."""
+    field_types = msg.get_fields_and_field_types()
+    for name, value in data.items():
+        if isinstance(value, Mapping):
+            fill_ros_message(getattr(msg, name), value)
+        elif isinstance(value, list) and value and isinstance(value[0], Mapping):
+            element_class = _message_class(field_types[name])
+            setattr(msg, name, [fill_ros_message(element_class(), item) for item in value])
+        elif isinstance(value, np.ndarray):
+            setattr(msg, name, value.tolist())
+        else:
+            setattr(msg, name, value)
+    return msg
+
+
+def _message_class(field_type: str) -> type:
+    """'sequence<geometry_msgs/Pose>' -> geometry_msgs.msg.Pose."""
+    inner = field_type.removeprefix("sequence<").split(",")[0].rstrip(">")
+    pkg, _, name = inner.partition("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)

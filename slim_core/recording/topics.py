@@ -1,0 +1,91 @@
+"""Every topic slim records: names, message types, QoS, rates and producers, in one table.
+
+Plain-Python runs and the ROS nodes use these names, so a bag from either looks the same to
+``slim replay`` and ``slim analyze``. ``msgs_schemas/TOPICS.md`` is generated from this table
+(``python -m slim_core.recording.schemas --write``) and a test keeps the two in sync.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+JOINT_STATES = "/joint_states"
+EE_POSE = "/slim/ee_pose"
+OBJECT_POSE = "/slim/object_pose"
+OBJECT_POSES = "/slim/object_poses"
+OBSERVATION = "/slim/observation"
+SKILL = "/slim/skill"
+ARM_COMMAND = "/slim/arm_command"
+SAFETY = "/slim/safety"
+REWARDS = "/slim/rewards"
+GOAL = "/slim/goal"
+WAYPOINTS = "/slim/waypoints"
+CLOCK = "/clock"
+
+WORLD_FRAME = "world"
+
+
+@dataclass(frozen=True)
+class Qos:
+    """The QoS a topic is offered with (the subset slim uses; the rest are ROS defaults)."""
+
+    reliability: str = "reliable"  # "reliable" | "best_effort"
+    durability: str = "volatile"  # "volatile" | "transient_local"
+    depth: int = 10
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    msgtype: str  # ROS 2 type name, e.g. "sensor_msgs/msg/JointState"
+    qos: Qos
+    rate: str  # human-readable, for the table
+    producer: str  # who publishes it (ROS node / plain-Python recorder)
+    description: str
+
+
+_STREAM = Qos()
+_LATCHED = Qos(durability="transient_local", depth=1)
+
+TOPICS: dict[str, Topic] = {
+    t.name: t
+    for t in (
+        Topic(JOINT_STATES, "sensor_msgs/msg/JointState", _STREAM, "control rate (20 Hz)", "panda_sim",
+              "9 Panda joints (7 arm + 2 fingers): position, velocity"),
+        Topic(EE_POSE, "geometry_msgs/msg/PoseStamped", _STREAM, "control rate", "panda_sim",
+              "tool centre point pose, world frame"),
+        Topic(OBJECT_POSE, "geometry_msgs/msg/PoseStamped", _STREAM, "control rate", "panda_sim",
+              "pose of the active cube, world frame"),
+        Topic(OBJECT_POSES, "geometry_msgs/msg/PoseArray", _STREAM, "control rate", "panda_sim",
+              "poses of all cubes (several-cube worlds)"),
+        Topic(OBSERVATION, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "panda_sim",
+              "42-D observation s, one labelled layout dim per slim_core.layout.OBS field"),
+        Topic(SKILL, "std_msgs/msg/Float64MultiArray", _LATCHED, "on change", "skill_executor",
+              "6-D skill vector z"),
+        Topic(ARM_COMMAND, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "skill_executor",
+              "7-D action a (arm_pos 3, arm_rot 3, gripper 1)"),
+        Topic(SAFETY, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "safety_monitor",
+              "safety indicator I(s) and one key per constraint"),
+        Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "panda_sim",
+              "reward components, one labelled layout dim each"),
+        Topic(GOAL, "geometry_msgs/msg/PointStamped", _LATCHED, "on change", "skill_executor",
+              "current goal / waypoint the object should reach"),
+        Topic(WAYPOINTS, "nav_msgs/msg/Path", _LATCHED, "once per trajectory", "skill_executor",
+              "ordered waypoints of a trajectory-following run"),
+        Topic(CLOCK, "rosgraph_msgs/msg/Clock", Qos(reliability="best_effort", depth=1), "control rate",
+              "panda_sim", "simulation time"),
+    )
+}
+
+# Types that only the live ROS graph adds (slim_core.runtime.topics: the Joy arm command, the
+# Int64 reset); the recorder node records them raw, so their schemas ship too.
+RUNTIME_MSGTYPES = ("sensor_msgs/msg/Joy", "std_msgs/msg/Int64")
+MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in TOPICS.values()} | set(RUNTIME_MSGTYPES)))
+
+
+def topic(name: str) -> Topic:
+    """The table entry of ``name``; a clear error for an unknown topic."""
+    try:
+        return TOPICS[name]
+    except KeyError:
+        raise ValueError(f"unknown topic {name!r}; slim records {', '.join(TOPICS)}") from None

@@ -1,0 +1,255 @@
+"""Bags: CDR encoding byte for byte against rosbags, round trips through rosbags and mcap_ros2,
+crash safety under SIGKILL, and one-line errors for bad input."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from mcap.writer import Writer
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.rosbag2 import Reader
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.base import Nodetype
+
+from slim_core.layout import OBS
+from slim_core.recording import cdr, messages
+from slim_core.recording import topics as T
+from slim_core.recording.bag import BagError, BagReader, BagWriter
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1", "panda_finger_joint2")
+
+
+def to_rosbags(msgtype: str, data):
+    """The rosbags message object equal to one of our message dicts (reference serializer input)."""
+    _, fields = TYPESTORE.fielddefs[msgtype]
+    kwargs = {}
+    for name, (nodetype, desc) in fields:
+        value = data[name]
+        if nodetype == Nodetype.NAME:
+            kwargs[name] = to_rosbags(desc, value)
+        elif nodetype in (Nodetype.SEQUENCE, Nodetype.ARRAY):
+            inner_type, inner = desc[0]
+            if inner_type == Nodetype.NAME:
+                kwargs[name] = [to_rosbags(inner, v) for v in value]
+            elif inner[0] == "string":
+                kwargs[name] = list(value)
+            else:
+                kwargs[name] = np.asarray(value, dtype=np.float64)
+        else:
+            kwargs[name] = value
+    return TYPESTORE.types[msgtype](**kwargs)
+
+
+def sample_messages(stamp_ns: int = 1_234_567_890_123) -> dict[str, dict]:
+    rng = np.random.default_rng(3)
+    obs = rng.normal(size=42)
+    return {
+        T.JOINT_STATES: messages.joint_state(stamp_ns, JOINTS, rng.normal(size=9), rng.normal(size=9)),
+        T.EE_POSE: messages.pose_stamped(stamp_ns, [0.4, -0.1, 0.3], [0.5, 0.5, -0.5, 0.5]),
+        T.OBJECT_POSE: messages.pose_stamped(stamp_ns, [0.5, 0.0, 0.025], [1.0, 0.0, 0.0, 0.0]),
+        T.OBJECT_POSES: messages.pose_array(stamp_ns, rng.normal(size=(3, 7))),
+        T.OBSERVATION: messages.observation(obs),
+        T.SKILL: messages.skill(np.array([1.0, 0, 0, 0, 0, 0])),
+        T.ARM_COMMAND: messages.arm_command(rng.uniform(-1, 1, 7)),
+        T.SAFETY: messages.safety(stamp_ns, {"joint_position": False, "workspace": True}, True),
+        T.REWARDS: messages.rewards({"reach": 12.5, "safety": -1.0}),
+        T.GOAL: messages.point_stamped(stamp_ns, [0.6, 0.1, 0.1]),
+        T.WAYPOINTS: messages.path(stamp_ns, rng.normal(size=(5, 3))),
+        T.CLOCK: messages.clock(stamp_ns),
+    }
+
+
+@pytest.mark.parametrize("name", list(T.TOPICS))
+def test_cdr_encoding_equals_rosbags_serializer(name: str) -> None:
+    msgtype = T.TOPICS[name].msgtype
+    message = sample_messages()[name]
+    reference = TYPESTORE.serialize_cdr(to_rosbags(msgtype, message), msgtype)
+    assert cdr.encode(msgtype, message) == bytes(reference)
+
+
+def test_empty_sequences_and_odd_string_lengths_encode_like_rosbags() -> None:
+    # A 3-byte frame id leaves the 7 pose doubles 4 bytes off their 8-byte alignment: padding needed.
+    message = messages.pose_stamped(5, [1, 2, 3], [1, 0, 0, 0], frame_id="abc")
+    reference = TYPESTORE.serialize_cdr(to_rosbags("geometry_msgs/msg/PoseStamped", message), "geometry_msgs/msg/PoseStamped")
+    assert cdr.encode("geometry_msgs/msg/PoseStamped", message) == bytes(reference)
+    empty = messages.joint_state(0, (), np.zeros(0), np.zeros(0))
+    reference = TYPESTORE.serialize_cdr(to_rosbags("sensor_msgs/msg/JointState", empty), "sensor_msgs/msg/JointState")
+    assert cdr.encode("sensor_msgs/msg/JointState", empty) == bytes(reference)
+
+
+def write_sample_bag(path: Path, steps: int = 50) -> None:
+    with BagWriter(path) as bag:
+        for step in range(steps):
+            stamp = step * 50_000_000  # 20 Hz sim time
+            for name, message in sample_messages(stamp).items():
+                bag.write(name, message, stamp)
+
+
+def test_bag_reads_back_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
+    bag_path = tmp_path / "run"
+    write_sample_bag(bag_path, steps=50)
+    n_topics = len(T.TOPICS)
+
+    with Reader(bag_path) as reader:  # rosbag2 folder reader: metadata.yaml + .mcap
+        assert reader.message_count == 50 * n_topics
+        assert {c.topic: c.msgtype for c in reader.connections} == {n: t.msgtype for n, t in T.TOPICS.items()}
+        assert reader.duration == 49 * 50_000_000 + 1  # rosbags counts the end inclusively
+        qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
+        assert qos[T.GOAL].durability.name == "TRANSIENT_LOCAL" and qos[T.JOINT_STATES].depth == 10
+
+    with (bag_path / "run_0.mcap").open("rb") as stream:  # mcap_ros2 decodes with the embedded schemas
+        decoded = list(make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
+    assert len(decoded) == 50 * n_topics
+    pose = next(ros_msg for _, channel, _, ros_msg in decoded if channel.topic == T.EE_POSE)
+    # slim (w, x, y, z) = (0.5, 0.5, -0.5, 0.5) is ROS (x, y, z, w) = (0.5, -0.5, 0.5, 0.5)
+    assert (pose.pose.orientation.x, pose.pose.orientation.y, pose.pose.orientation.w) == (0.5, -0.5, 0.5)
+
+    metadata = yaml.safe_load((bag_path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert metadata["version"] == 9 and metadata["message_count"] == 50 * n_topics
+    assert metadata["custom_data"]["complete"] == "true"
+
+
+def test_our_reader_round_trips_values(tmp_path: Path) -> None:
+    write_sample_bag(tmp_path / "run", steps=3)
+    bag = BagReader(tmp_path / "run")
+    sent = sample_messages(2 * 50_000_000)
+    stamp, obs_msg = bag.decoded(T.OBSERVATION)[2]
+    assert stamp == 100_000_000
+    fields = messages.array_fields(obs_msg)
+    assert list(fields) == list(OBS.names)
+    np.testing.assert_array_equal(np.concatenate(list(fields.values())), sent[T.OBSERVATION]["data"])
+    unsafe, constraints = messages.safety_from_diagnostics(bag.decoded(T.SAFETY)[0][1])
+    assert unsafe and constraints == {"joint_position": False, "workspace": True}
+    assert messages.array_fields(bag.decoded(T.REWARDS)[0][1])["reach"][0] == 12.5
+    np.testing.assert_array_equal(messages.pose_to_array(bag.decoded(T.EE_POSE)[0][1].pose), [0.4, -0.1, 0.3, 0.5, 0.5, -0.5, 0.5])
+
+
+def test_write_raw_stores_bytes_from_ros_unchanged(tmp_path: Path) -> None:
+    joy = TYPESTORE.types["sensor_msgs/msg/Joy"]
+    header = TYPESTORE.types["std_msgs/msg/Header"](stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=3, nanosec=7), frame_id="")
+    data = bytes(TYPESTORE.serialize_cdr(joy(header=header, axes=np.array([0.5] * 6, dtype=np.float32), buttons=np.array([1], dtype=np.int32)), "sensor_msgs/msg/Joy"))
+    with BagWriter(tmp_path / "raw") as bag:
+        bag.write_raw(T.ARM_COMMAND, "sensor_msgs/msg/Joy", data, 3_000_000_007)  # the ROS graph's command type
+        with pytest.raises(ValueError, match="recorded as sensor_msgs/msg/Joy"):
+            bag.write_raw(T.ARM_COMMAND, "std_msgs/msg/Float64MultiArray", b"", 0)
+        with pytest.raises(ValueError, match="unknown topic"):
+            bag.write("/not/a/topic", messages.clock(0), 0)  # not in the table and no type given
+        with pytest.raises(ValueError, match="missing schema for std_msgs/msg/String"):
+            bag.write_raw("/chatter", "std_msgs/msg/String", b"", 0)
+    reader = BagReader(tmp_path / "raw")
+    (message,) = list(reader.messages())
+    assert message.data == data and message.decode().buttons.tolist() == [1]
+    with pytest.raises(BagError, match="has type sensor_msgs/msg/Joy, slim expects std_msgs/msg/Float64MultiArray"):
+        reader.require([T.ARM_COMMAND])
+
+
+CRASH_WRITER = """
+import sys, time
+from slim_core.recording import messages, topics
+from slim_core.recording.bag import BagWriter
+bag = BagWriter(sys.argv[1], flush_period_s=0.25)
+print("started", flush=True)
+while True:  # write wall-clock-stamped messages at ~1 kHz until killed
+    now = time.time_ns()
+    bag.write(topics.CLOCK, messages.clock(now), now)
+    time.sleep(0.001)
+"""
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    bag_path = tmp_path / "crash"
+    process = subprocess.Popen([sys.executable, "-c", CRASH_WRITER, str(bag_path)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert process.stdout.readline().strip() == "started"
+        time.sleep(2.0)
+    finally:
+        killed_at = time.time_ns()
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)
+    assert process.returncode == -signal.SIGKILL
+
+    with pytest.raises(BagError, match="truncated.*--allow-truncated"):
+        BagReader(bag_path)
+    bag = BagReader(bag_path, allow_truncated=True)
+    assert bag.truncated
+    stamps = [m.stamp_ns for m in bag.messages([T.CLOCK])]
+    assert len(stamps) > 100  # ~1 kHz for ~2 s, minus the lost tail
+    assert killed_at - stamps[-1] <= 1_000_000_000, (killed_at - stamps[-1]) / 1e9
+    # Every message read back is whole: the clock it carries equals its log time.
+    assert all(messages.stamp_to_ns(m.decode().clock) == m.stamp_ns for m in bag.messages())
+
+
+def test_truncated_and_corrupt_files_give_one_line_errors(tmp_path: Path) -> None:
+    write_sample_bag(tmp_path / "good", steps=400)
+    data = (tmp_path / "good" / "good_0.mcap").read_bytes()
+
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BagError) as error:
+        BagReader(truncated)
+    assert str(truncated) in str(error.value) and "truncated" in str(error.value) and "\n" not in str(error.value)
+
+    corrupt = tmp_path / "corrupt.mcap"
+    with (tmp_path / "good" / "good_0.mcap").open("rb") as stream:
+        chunk = make_reader(stream).get_summary().chunk_indexes[0]
+    flipped = bytearray(data)
+    flipped[chunk.chunk_start_offset + chunk.chunk_length // 2] ^= 0xFF  # inside the compressed chunk
+    corrupt.write_bytes(bytes(flipped))
+    with pytest.raises(BagError, match=r"corrupt\.mcap: corrupt MCAP"):
+        BagReader(corrupt)
+
+    not_mcap = tmp_path / "notes.mcap"
+    not_mcap.write_text("hello")
+    with pytest.raises(BagError, match="notes.mcap: corrupt MCAP"):
+        BagReader(not_mcap)
+    with pytest.raises(BagError, match="no such bag"):
+        BagReader(tmp_path / "missing")
+
+
+def test_missing_topic_and_schema_mismatch_are_named(tmp_path: Path) -> None:
+    with BagWriter(tmp_path / "clock_only") as bag:
+        bag.write(T.CLOCK, messages.clock(0), 0)
+    with pytest.raises(BagError, match=r"no messages on /slim/observation \(topics present: /clock\)"):
+        BagReader(tmp_path / "clock_only").require([T.CLOCK, T.OBSERVATION])
+
+    # A bag whose PointStamped schema says float32 z: the reader refuses it, naming topic and type.
+    path = tmp_path / "mismatch.mcap"
+    text = (Path(__file__).parents[1] / "msgs_schemas/geometry_msgs/msg/PointStamped.ros2msg").read_text()
+    with path.open("wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2", library="test")
+        schema = writer.register_schema("geometry_msgs/msg/PointStamped", "ros2msg", text.replace("float64 z", "float32 z").encode())
+        channel = writer.register_channel(T.GOAL, "cdr", schema)
+        writer.add_message(channel, log_time=0, data=b"\x00\x01\x00\x00", publish_time=0)
+        writer.finish()
+    with pytest.raises(BagError, match=r"topic /slim/goal: schema mismatch: .*geometry_msgs/msg/Point"):
+        BagReader(path)
+
+
+def test_writer_refuses_an_existing_bag(tmp_path: Path) -> None:
+    write_sample_bag(tmp_path / "run", steps=1)
+    with pytest.raises(ValueError, match="already exists"):
+        BagWriter(tmp_path / "run")
+
+
+@pytest.mark.ros
+def test_fill_ros_message_builds_rclpy_messages() -> None:
+    from geometry_msgs.msg import PoseArray
+    from std_msgs.msg import Float64MultiArray
+
+    poses = np.array([[0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0], [0.4, 0.5, 0.6, 0.0, 1.0, 0.0, 0.0]])
+    msg = messages.fill_ros_message(PoseArray(), messages.pose_array(1_500_000_000, poses))
+    assert msg.header.stamp.sec == 1 and msg.header.stamp.nanosec == 500_000_000 and msg.header.frame_id == "world"
+    assert [p.position.z for p in msg.poses] == [0.3, 0.6] and msg.poses[1].orientation.x == 1.0
+    array = messages.fill_ros_message(Float64MultiArray(), messages.rewards({"reach": 2.0, "safety": 0.0}))
+    assert {k: v.tolist() for k, v in messages.array_fields(array).items()} == {"reach": [2.0], "safety": [0.0]}
