@@ -53,6 +53,7 @@ def run(config_name: str = "slim", rounds: int = 5, threads: int = 0) -> dict:
 
         def env_only_round() -> float:
             obs = torch.from_numpy(world.reset()).float()
+            torch.set_num_threads(1)  # as the trainer acts
             start = time.perf_counter()
             for _ in range(config.rollout_steps):
                 action = algorithm.act(obs, z)[0]

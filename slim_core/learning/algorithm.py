@@ -26,8 +26,9 @@ from slim_core.learning.storage import Rollout
 # --- reward terms: one short, side-effect-free function each -----------------------------------
 
 def discovery_reward(phi: StatePhi, obs: torch.Tensor, next_obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """Eq. 5: r = (phi(s') - phi(s))^T z."""
-    return ((phi(next_obs) - phi(obs)) * z).sum(-1)
+    """Eq. 5: r = (phi(s') - phi(s))^T z (one forward pass for both states)."""
+    phi_s, phi_next = phi(torch.cat([obs, next_obs])).chunk(2)
+    return ((phi_next - phi_s) * z).sum(-1)
 
 
 def diayn_reward(log_q: torch.Tensor, log_p: torch.Tensor) -> torch.Tensor:
@@ -56,9 +57,9 @@ class MultiCriticPPO:
         self.reward_scales = nn.ModuleDict(
             {term: RunningNorm(1, clip=torch.inf) for spec in config.critics if spec.normalize_rewards for term in spec.rewards}
         )
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate)
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate, foreach=True)
         # One Adam over disjoint networks: each parameter's step depends only on its own critic's loss.
-        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate, foreach=True)
         skill_model = self.phi or self.discriminator
         self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr) if skill_model else None
         self.lagrange_multiplier = torch.tensor(0.0)  # SASD only

@@ -12,12 +12,25 @@ import math
 
 import torch
 from torch import nn
-from torch.nn.utils.parametrizations import spectral_norm
+from torch.nn.utils import parametrize
 
 from slim_core.layout import ACTION, OBS_DIM
 from slim_core.learning.skills import SKILL_DIM
 
 ARM_DIM = ACTION["arm_rot"].stop - ACTION["arm_pos"].start  # 6
+
+
+class SpectralNormalization(nn.Module):
+    """Weight parametrization W -> W / sigma_max(W), with sigma_max computed exactly (singular values).
+
+    Why not torch's power-iteration ``spectral_norm``: trained on the LSD objective, which pushes
+    every direction to stretch, its estimate lagged and a layer's true spectral norm reached
+    1.07-1.09 (measured, 1 and 3 iterations): phi was not 1-Lipschitz. The exact norm of our small
+    layers costs a few milliseconds per iteration.
+    """
+
+    def forward(self, weight: torch.Tensor) -> torch.Tensor:
+        return weight / torch.linalg.matrix_norm(weight, ord=2)
 
 
 def mlp(sizes: list[int], lipschitz: bool = False) -> nn.Sequential:
@@ -26,7 +39,9 @@ def mlp(sizes: list[int], lipschitz: bool = False) -> nn.Sequential:
     layers: list[nn.Module] = []
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
         linear = nn.Linear(n_in, n_out)
-        layers.append(spectral_norm(linear) if lipschitz else linear)
+        if lipschitz:
+            parametrize.register_parametrization(linear, "weight", SpectralNormalization())
+        layers.append(linear)
         if i < len(sizes) - 2:
             layers.append(nn.ELU())
     return nn.Sequential(*layers)

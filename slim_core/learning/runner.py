@@ -1,7 +1,9 @@
 """The training loop: collect, update, log, checkpoint; with a progress bar and resume.
 
-Threads: the world steps its envs on MuJoCo's C thread pool (GIL released) and torch runs the
-networks; the two alternate, so both may use every core (``threads``).
+Threads: the world steps its envs on MuJoCo's C thread pool (``threads`` threads, GIL released)
+and torch runs the networks; the two alternate. Acting on 64 observations runs on ONE torch
+thread: measured on 2 cores, a second torch thread competing with MuJoCo's pool made one
+64 x 256 x 256 forward pass 30x slower (26 ms vs 0.8 ms). The update uses ``threads`` torch threads.
 
 Resume: a checkpoint holds the learner (networks, normalizers, optimizers), the skill schedule,
 counters and every random state. The MuJoCo states of the envs are not stored: a resumed run
@@ -56,8 +58,8 @@ class Trainer:
         world_config: WorldConfig = WorldConfig(),
         checkpoint_every: int = 50,
     ) -> None:
-        torch.set_num_threads(threads)
         torch.manual_seed(seed)
+        self.threads = threads
         self.config = config
         self.seed = seed
         self.out_dir = Path(out_dir)
@@ -79,6 +81,7 @@ class Trainer:
     def collect(self) -> dict[str, float]:
         """Fill the rollout with T steps of every env (Algorithm 1, lines 2-3)."""
         finished_reach: list[np.ndarray] = []
+        torch.set_num_threads(1)
         for t in range(self.rollout.steps):
             z = torch.from_numpy(self.schedule.skills).float()
             action, arm, close, log_prob = self.algorithm.act(self.obs, z)
@@ -117,6 +120,7 @@ class Trainer:
         start = time.perf_counter()
         stats = self.collect()
         collected = time.perf_counter()
+        torch.set_num_threads(self.threads)
         stats |= self.algorithm.update(self.rollout)
         done = time.perf_counter()
         batch = self.rollout.steps * self.rollout.n_envs
