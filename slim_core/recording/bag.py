@@ -26,9 +26,9 @@ import yaml
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from slim_core.recording import cdr
+from slim_core.recording.mcap_file import McapFileWriter
 from slim_core.recording.schemas import SchemaError, check_schema, schema_text
 from slim_core.recording.topics import MSGTYPES, TOPICS, Qos, topic
 
@@ -94,9 +94,9 @@ class BagWriter:
         self.path.mkdir(parents=True, exist_ok=True)
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self.flush_period_s = flush_period_s
+        self.chunk_size = chunk_size
         self._stream = self.mcap_path.open("wb")
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="ros2", library="slim")
+        self._writer = McapFileWriter(self._stream, library="slim")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
         self._start_ns: int | None = None
@@ -120,12 +120,12 @@ class BagWriter:
             msgtype = topic(name).msgtype
         qos = qos or (entry.qos if entry is not None else Qos())
         if msgtype not in self._schemas:
-            self._schemas[msgtype] = self._writer.register_schema(msgtype, "ros2msg", schema_text(msgtype).encode())
+            self._schemas[msgtype] = self._writer.add_schema(msgtype, "ros2msg", schema_text(msgtype).encode())
         metadata = {
             "offered_qos_profiles": yaml.safe_dump(qos_profiles(qos), sort_keys=False),
             "topic_type_hash": type_hash(msgtype),
         }
-        channel_id = self._writer.register_channel(name, "cdr", self._schemas[msgtype], metadata)
+        channel_id = self._writer.add_channel(name, "cdr", self._schemas[msgtype], metadata)
         self._channels[name] = _Channel(channel_id, msgtype, qos)
 
     def write(self, name: str, message: Mapping[str, Any], stamp_ns: int) -> None:
@@ -148,18 +148,18 @@ class BagWriter:
         if self.closed:
             raise ValueError(f"{self.path}: bag is closed")
         stamp_ns = int(stamp_ns)
-        self._writer.add_message(channel.id, log_time=stamp_ns, data=data, publish_time=stamp_ns, sequence=channel.count)
+        self._writer.add_message(channel.id, channel.count, stamp_ns, data)
         channel.count += 1
-        if self._start_ns is None:
+        if self._start_ns is None or stamp_ns < self._start_ns:
             self._start_ns = stamp_ns
-        self._start_ns = min(self._start_ns, stamp_ns)
-        self._end_ns = max(self._end_ns, stamp_ns)
-        if time.monotonic() - self._last_flush >= self.flush_period_s:
+        if stamp_ns > self._end_ns:
+            self._end_ns = stamp_ns
+        if time.monotonic() - self._last_flush >= self.flush_period_s or self._writer.chunk_bytes > self.chunk_size:
             self.flush()
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS (call from a timer when messages are rare)."""
-        self._writer.flush()
+        self._writer.flush_chunk()
         self._last_flush = time.monotonic()
 
     @property

@@ -95,17 +95,51 @@ class CdrWriter:
         return bytes(self.buf)
 
 
+# The hot types (one message each per control step) have straight-line encoders: the header
+# opens every stamped message at offset 0, so offsets and padding follow from its length.
+
+
+def _header_bytes(header: Mapping[str, Any]) -> bytes:
+    stamp = header["stamp"]
+    return _TIME.pack(stamp["sec"], stamp["nanosec"]) + _string_bytes(header["frame_id"])
+
+
+@lru_cache(maxsize=64)
+def _strings_bytes(texts: tuple[str, ...]) -> bytes:
+    """A string sequence starting 4-aligned (its padding depends only on that)."""
+    w = CdrWriter()
+    w.strings(texts)
+    return bytes(w.buf[4:])
+
+
+def _pad(offset: int, size: int) -> bytes:
+    return b"\x00" * (-offset % size)
+
+
+def _f64_sequence_bytes(offset: int, values: np.ndarray) -> bytes:
+    """uint32 count (4-aligned ``offset``), padding to 8 and the doubles, from payload ``offset``."""
+    values = np.ascontiguousarray(values, dtype="<f8").reshape(-1)
+    if not len(values):
+        return _U32.pack(0)
+    return _U32.pack(len(values)) + _pad(offset + 4, 8) + values.tobytes()
+
+
 def _joint_state(msg: Mapping[str, Any], w: CdrWriter) -> None:
-    w.header(msg["header"])
-    w.strings(msg["name"])
-    w.f64_sequence(msg["position"])
-    w.f64_sequence(msg["velocity"])
-    w.f64_sequence(msg["effort"])
+    buf = w.buf
+    buf += _header_bytes(msg["header"])
+    buf += _pad(len(buf) - 4, 4)
+    buf += _strings_bytes(tuple(msg["name"]))
+    for field in ("position", "velocity", "effort"):
+        buf += _pad(len(buf) - 4, 4)
+        buf += _f64_sequence_bytes(len(buf) - 4, msg[field])
 
 
 def _pose_stamped(msg: Mapping[str, Any], w: CdrWriter) -> None:
-    w.header(msg["header"])
-    w.pose(msg["pose"])
+    buf = w.buf
+    buf += _header_bytes(msg["header"])
+    buf += _pad(len(buf) - 4, 8)
+    p, q = msg["pose"]["position"], msg["pose"]["orientation"]
+    buf += _F64X7.pack(p["x"], p["y"], p["z"], q["x"], q["y"], q["z"], q["w"])
 
 
 def _pose_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
@@ -127,46 +161,57 @@ def _path(msg: Mapping[str, Any], w: CdrWriter) -> None:
         _pose_stamped(pose_stamped, w)
 
 
-# Encoded layouts by id(layout): messages.float64_array reuses one layout dict per field table,
-# and the cache holds a reference to each dict so that its id stays its own.
-_LAYOUTS: dict[int, tuple[Mapping[str, Any], bytes]] = {}
+# Encoded blocks by identity: messages.py reuses one dict per layout (and per safety status),
+# and this cache holds a reference to each dict so that its id stays its own. Blocks start
+# 4-aligned, so their bytes do not depend on where they sit in the message.
+_BLOCKS: dict[int, tuple[Mapping[str, Any], bytes]] = {}
 
 
-def _layout_bytes(layout: Mapping[str, Any]) -> bytes:
-    cached = _LAYOUTS.get(id(layout))
-    if cached is not None and cached[0] is layout:
+def _cached_block(block: Mapping[str, Any], encoder: Callable[[Mapping[str, Any], CdrWriter], None]) -> bytes:
+    cached = _BLOCKS.get(id(block))
+    if cached is not None and cached[0] is block:
         return cached[1]
     w = CdrWriter()
+    encoder(block, w)
+    encoded = bytes(w.buf[4:])
+    if len(_BLOCKS) > 1024:  # blocks built per message by other callers: do not grow forever
+        _BLOCKS.clear()
+    _BLOCKS[id(block)] = (block, encoded)
+    return encoded
+
+
+def _layout(layout: Mapping[str, Any], w: CdrWriter) -> None:
     w.u32(len(layout["dim"]))
     for dim in layout["dim"]:
         w.string(dim["label"])
         w.u32(dim["size"])
         w.u32(dim["stride"])
     w.u32(layout["data_offset"])
-    encoded = bytes(w.buf[4:])
-    if len(_LAYOUTS) > 256:  # layouts built per message by other callers: do not grow forever
-        _LAYOUTS.clear()
-    _LAYOUTS[id(layout)] = (layout, encoded)
-    return encoded
+
+
+def _status(status: Mapping[str, Any], w: CdrWriter) -> None:
+    w.u8(status["level"])
+    w.string(status["name"])
+    w.string(status["message"])
+    w.string(status["hardware_id"])
+    w.u32(len(status["values"]))
+    for pair in status["values"]:
+        w.string(pair["key"])
+        w.string(pair["value"])
 
 
 def _float64_multi_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
-    w.buf += _layout_bytes(msg["layout"])  # the layout starts the message: offset 0, aligned
-    w.f64_sequence(msg["data"])
+    layout = _cached_block(msg["layout"], _layout)  # the layout opens the message: offset 0
+    w.buf += layout
+    w.buf += _f64_sequence_bytes(len(layout), msg["data"])
 
 
 def _diagnostic_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
     w.header(msg["header"])
     w.u32(len(msg["status"]))
     for status in msg["status"]:
-        w.u8(status["level"])
-        w.string(status["name"])
-        w.string(status["message"])
-        w.string(status["hardware_id"])
-        w.u32(len(status["values"]))
-        for pair in status["values"]:
-            w.string(pair["key"])
-            w.string(pair["value"])
+        w.align(4)
+        w.buf += _cached_block(status, _status)
 
 
 def _clock(msg: Mapping[str, Any], w: CdrWriter) -> None:

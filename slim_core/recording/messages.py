@@ -42,8 +42,8 @@ def header(stamp_ns: int, frame_id: str = WORLD_FRAME) -> Msg:
 
 
 def pose(position: np.ndarray, quat_wxyz: np.ndarray) -> Msg:
-    x, y, z = (float(v) for v in position)
-    qw, qx, qy, qz = (float(v) for v in quat_wxyz)
+    x, y, z = np.asarray(position, dtype=np.float64).tolist()
+    qw, qx, qy, qz = np.asarray(quat_wxyz, dtype=np.float64).tolist()
     return {"position": {"x": x, "y": y, "z": z}, "orientation": {"x": qx, "y": qy, "z": qz, "w": qw}}
 
 
@@ -57,7 +57,7 @@ def pose_array(stamp_ns: int, poses: np.ndarray, frame_id: str = WORLD_FRAME) ->
 
 
 def point_stamped(stamp_ns: int, point: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
-    x, y, z = (float(v) for v in point)
+    x, y, z = np.asarray(point, dtype=np.float64).tolist()
     return {"header": header(stamp_ns, frame_id), "point": {"x": x, "y": y, "z": z}}
 
 
@@ -120,17 +120,23 @@ def rewards(components: Mapping[str, float]) -> Msg:
 
 def safety(stamp_ns: int, constraints: Mapping[str, bool], unsafe: bool) -> Msg:
     """DiagnosticArray with one status: level ERROR when I(s)=1, one key per constraint."""
-    fired = [name for name, value in constraints.items() if value]
-    values = [{"key": UNSAFE_KEY, "value": str(bool(unsafe)).lower()}]
-    values += [{"key": name, "value": str(bool(value)).lower()} for name, value in constraints.items()]
-    status = {
+    flags = tuple((name, bool(value)) for name, value in constraints.items())
+    return {"header": header(stamp_ns), "status": [_safety_status(flags, bool(unsafe))]}
+
+
+@cache
+def _safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
+    """One shared (read-only) status dict per combination, so the CDR encoder can cache its bytes."""
+    fired = [name for name, value in flags if value]
+    values = [{"key": UNSAFE_KEY, "value": str(unsafe).lower()}]
+    values += [{"key": name, "value": str(value).lower()} for name, value in flags]
+    return {
         "level": ERROR if unsafe else OK,
         "name": SAFETY_STATUS_NAME,
         "message": ("unsafe: " + ", ".join(fired)) if unsafe else "safe",
         "hardware_id": "panda",
         "values": values,
     }
-    return {"header": header(stamp_ns), "status": [status]}
 
 
 def clock(stamp_ns: int) -> Msg:
@@ -170,6 +176,27 @@ def safety_from_diagnostics(msg: Any) -> tuple[bool, dict[str, bool]]:
             unsafe = flags.pop(UNSAFE_KEY)
             return unsafe, flags
     raise ValueError(f"no {SAFETY_STATUS_NAME!r} status in the DiagnosticArray")
+
+
+class MessageView:
+    """Attribute access to a message dict (``view.pose.position.x``), so readers written for
+    decoded messages also take the dicts a live run produces."""
+
+    __slots__ = ("_data",)
+
+    def __init__(self, data: Mapping[str, Any]) -> None:
+        self._data = data
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            value = self._data[name]
+        except KeyError:
+            raise AttributeError(name) from None
+        if isinstance(value, Mapping):
+            return MessageView(value)
+        if isinstance(value, list) and value and isinstance(value[0], Mapping):
+            return [MessageView(item) for item in value]
+        return value
 
 
 # --- ROS side --------------------------------------------------------------------------------
