@@ -1,0 +1,143 @@
+"""Training end to end on the real world: learning raises the reach return, checkpoints
+round-trip exactly and --resume continues the run, the CLI and the public SkillPolicy API."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from slim_core.cli import main
+from slim_core.learning.checkpoint import load_checkpoint
+from slim_core.learning.config import CriticSpec, get_config
+from slim_core.learning.policy import SkillPolicy, default_policy_path
+from slim_core.learning.runner import Budget, Trainer
+from slim_core.learning.skills import sample_skills
+from slim_core.world import PandaWorld, WorldConfig
+
+TINY = dict(n_envs=4, rollout_steps=16, minibatches=2, phi_minibatches=2, epochs=2)
+SHORT_EPISODES = WorldConfig(episode_steps=20)
+
+
+def reach_return(policy: SkillPolicy, seed: int = 123, n: int = 16, steps: int = 60) -> float:
+    """Mean undiscounted reach return of the deterministic policy over n fresh episodes."""
+    world = PandaWorld(WorldConfig(episode_steps=steps), n_envs=n, seed=seed, n_threads=1)
+    obs, z, total = world.reset(seed), sample_skills(n, np.random.default_rng(seed)), 0.0
+    for _ in range(steps):
+        result = world.step(policy.act(obs, z))
+        total += float(result.reach_reward.mean())
+        obs = result.obs
+    return total
+
+
+def test_tiny_fixed_seed_training_raises_the_reach_return(tmp_path):
+    # Reach-only critic, 8 iterations x 1024 steps (~10 s): measured 227 -> ~2600 at iteration 10.
+    config = get_config("slim", critics=(CriticSpec("reach", ("reach",)),), n_envs=16, rollout_steps=64, minibatches=2, phi_minibatches=2)
+    trainer = Trainer(config, tmp_path, seed=0, threads=1, world_config=WorldConfig(episode_steps=60))
+    before = reach_return(trainer.policy())
+    for _ in range(8):
+        trainer.train_iteration()
+    after = reach_return(trainer.policy())
+    assert after > 2.0 * before, (before, after)
+
+
+def _tensors(state, prefix=""):
+    """Flatten nested dicts/lists to {path: leaf}."""
+    if isinstance(state, dict):
+        out = {}
+        for k, v in state.items():
+            out |= _tensors(v, f"{prefix}/{k}")
+        return out
+    if isinstance(state, (list, tuple)):
+        out = {}
+        for i, v in enumerate(state):
+            out |= _tensors(v, f"{prefix}/{i}")
+        return out
+    return {prefix: state}
+
+
+def _assert_same_state(a: dict, b: dict, skip: tuple[str, ...] = ()) -> None:
+    fa, fb = _tensors(a), _tensors(b)
+    assert fa.keys() == fb.keys()
+    for key in set(fa) - set(skip):
+        if isinstance(fa[key], torch.Tensor):
+            assert torch.equal(fa[key], fb[key]), key
+        else:
+            assert fa[key] == fb[key], key
+
+
+def test_checkpoint_round_trips_exactly_and_resume_continues_the_run(tmp_path):
+    config = get_config("slim", **TINY)
+    trainer = Trainer(config, tmp_path, seed=3, threads=1, world_config=SHORT_EPISODES)
+    trainer.train(Budget(env_steps=2 * 64), progress=False)
+    saved = load_checkpoint(tmp_path)  # weights_only=True
+    assert saved["iteration"] == 2 and saved["env_steps"] == 128
+    _assert_same_state(saved, trainer.state_dict())
+
+    resumed = Trainer.resume(tmp_path, threads=1, world_config=SHORT_EPISODES)
+    # Networks, optimizers, normalizers, RNGs, counters: all equal. Only the episodes restart
+    # (MuJoCo states are not checkpointed), so every env's skill segment starts again at step 0.
+    _assert_same_state(resumed.state_dict(), saved, skip=("/schedule/steps_in_segment",))
+    assert not resumed.schedule.steps_in_segment.any()
+    # Two resumes of one checkpoint continue identically (the resume is reproducible).
+    stats_a = resumed.train_iteration()
+    again = Trainer.resume(tmp_path, threads=1, world_config=SHORT_EPISODES)  # restores the global torch RNG too
+    stats_b = again.train_iteration()
+    for key in stats_a:
+        if not key.startswith("perf/"):
+            assert stats_a[key] == stats_b[key] or (np.isnan(stats_a[key]) and np.isnan(stats_b[key])), key
+    # Continue to a total of 4 iterations through train(): the CSV keeps one row per iteration.
+    resumed.train(Budget(env_steps=4 * 64), progress=False)
+    assert load_checkpoint(tmp_path)["iteration"] == 4
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["env_steps"]) for r in rows] == [64, 128, 256]  # iteration 3 ran outside train()
+    assert (tmp_path / "tb").is_dir()
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    trainer = Trainer(get_config("lsd", **TINY), tmp_path, seed=0, threads=1, world_config=SHORT_EPISODES)
+    trainer.train(Budget(env_steps=64), progress=False)
+    other = Trainer(get_config("slim", **TINY), tmp_path / "x", seed=0, threads=1, world_config=SHORT_EPISODES)
+    with pytest.raises(ValueError, match="different configuration"):
+        other.load_state_dict(load_checkpoint(tmp_path))
+
+
+def test_cli_train_resume_eval_and_export(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--config", "slim", "--steps", "4096", "--n-envs", "64", "--threads", "1", "--out", str(run), "--no-progress"]) == 0
+    assert main(["train", "--config", "slim", "--steps", "4096", "--out", str(run), "--no-progress"]) == 2  # would overwrite
+    assert main(["train", "--resume", str(run), "--steps", "8192", "--threads", "1", "--no-progress"]) == 0
+    assert load_checkpoint(run)["env_steps"] == 8192
+    assert main(["train", "--config", "slim", "--out", str(tmp_path / "nobudget")]) == 2
+    capsys.readouterr()
+    assert main(["eval", "skills", str(run), "--skills", "8", "--steps", "30", "--seeds", "2", "--threads", "1", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert len(summary["coverage"]) == 2 and 1 <= summary["coverage_mean"] <= 125
+    assert 0.0 <= summary["safety_ratio_mean"] <= 1.0
+    assert (run / "skills.png").stat().st_size > 10_000 and (run / "skills.json").is_file()
+    policy_file = tmp_path / "policy.pt"
+    assert main(["export-policy", str(run), str(policy_file)]) == 0
+    assert policy_file.stat().st_size < 5e6
+    assert "8192 env steps" in SkillPolicy.load(policy_file).description
+
+
+def test_skill_policy_api(tmp_path):
+    policy = SkillPolicy.untrained(seed=0)
+    assert "untrained" in policy.description
+    obs = PandaWorld(n_envs=3, seed=0, n_threads=1).reset()
+    z = sample_skills(3, np.random.default_rng(0))
+    actions = policy.act(obs, z)
+    assert actions.shape == (3, 7) and np.all(np.abs(actions) <= 1.0)
+    assert set(np.unique(actions[:, 6])) <= {-1.0, 1.0}
+    np.testing.assert_array_equal(actions, policy.act(obs, z))  # deterministic
+    np.testing.assert_array_equal(actions, SkillPolicy.untrained(seed=0).act(obs, z))
+    assert not np.array_equal(policy.act(obs, z, deterministic=False), policy.act(obs, z, deterministic=False))
+    policy.save(tmp_path / "p.pt")
+    np.testing.assert_array_equal(SkillPolicy.load(tmp_path / "p.pt").act(obs, z), actions)
+    with pytest.raises(ValueError, match="expected obs"):
+        policy.act(obs[:, :40], z)
+    assert default_policy_path().name == "policy.pt" and default_policy_path().parent.name == "slim"
