@@ -64,16 +64,20 @@ class OneStepPredictor:
         mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
         return self._jac[:, self._arm_dof].copy()
 
-    def predict(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """obs (42,), actions (K, 7) -> (K, 42) predicted observations."""
+    def linearize(self, obs: np.ndarray) -> np.ndarray:
+        """(7, 6) damped least-squares inverse J^T (J J^T + lambda^2 I)^-1 at the state of obs (42,)."""
+        jac = self.tool_jacobian(OBS.get(obs, "joint_pos"))
+        return jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
+
+    def predict(self, obs: np.ndarray, actions: np.ndarray, inverse: np.ndarray | None = None) -> np.ndarray:
+        """obs (42,), actions (K, 7) -> (K, 42) predicted observations (``inverse`` from ``linearize``)."""
         cfg = self._config
         dt = cfg.control_dt
+        if inverse is None:
+            inverse = self.linearize(obs)
         twist = np.concatenate(
             [cfg.max_delta_pos * actions[:, ACTION["arm_pos"]], cfg.max_delta_rot * actions[:, ACTION["arm_rot"]]], axis=1
         )  # (K, 6) tool displacement in one step
-        jac = self.tool_jacobian(OBS.get(obs, "joint_pos"))
-        # dq = J^T (J J^T + lambda^2 I)^-1 dx, for every candidate at once.
-        inverse = jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
         dq = twist @ inverse.T  # (K, 7)
         predicted = np.repeat(obs[None], len(actions), axis=0)
         joint_pos = predicted[:, OBS["joint_pos"]]
@@ -107,7 +111,12 @@ class Decision:
 
 
 class SafetyMonitor:
-    """Decides forward/clamp/replace for commands given the latest observation."""
+    """Decides forward/clamp/replace for commands given the latest observation.
+
+    ``observe`` does the per-state work (the current indicator, the Jacobian) when an
+    observation arrives, while the executor is still computing its action; ``decide`` then
+    costs one prediction, or the whole clamp grid only for a command that is unsafe.
+    """
 
     def __init__(self, checker: SafetyChecker, predictor: OneStepPredictor, clamp_levels: int = 11) -> None:
         if clamp_levels < 2:
@@ -116,6 +125,9 @@ class SafetyMonitor:
         self._predictor = predictor
         self._self_collision = SelfCollisionChecker(predictor._model)
         self.scales = np.linspace(1.0, 0.0, clamp_levels)  # 1.0, 0.9, ..., 0.0
+        self.obs: np.ndarray | None = None
+        self.current: dict[str, bool] = {}
+        self._inverse: np.ndarray | None = None
 
     @classmethod
     def for_world(cls, model: mujoco.MjModel, config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
@@ -125,21 +137,33 @@ class SafetyMonitor:
         """The training indicator's constraints on (K, 42) observations -> {name: (K,) bool}."""
         return self._checker.evaluate(obs, self._self_collision(OBS.get(obs, "joint_pos")))
 
-    def decide(self, obs: np.ndarray, action: np.ndarray) -> Decision:
-        """obs (42,) latest observation, action (7,) requested -> Decision."""
-        current = {name: bool(v[0]) for name, v in self.evaluate(obs[None]).items()}
-        candidates = np.repeat(action[None], len(self.scales), axis=0)
-        candidates[:, :ARM_DIM] *= self.scales[:, None]
-        predicted = self.evaluate(self._predictor.predict(obs, candidates))
-        unsafe = np.logical_or.reduce([predicted[name] for name in CONSTRAINTS])
+    def observe(self, obs: np.ndarray) -> dict[str, bool]:
+        """Take the latest (42,) observation; returns its constraints (the training indicator)."""
+        self.obs = np.array(obs, dtype=np.float64)
+        self.current = {name: bool(v[0]) for name, v in self.evaluate(self.obs[None]).items()}
+        self._inverse = self._predictor.linearize(self.obs)
+        return self.current
+
+    def _unsafe(self, candidates: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        predicted = self.evaluate(self._predictor.predict(self.obs, candidates, self._inverse))
+        return np.logical_or.reduce([predicted[name] for name in CONSTRAINTS]), predicted
+
+    def decide(self, action: np.ndarray) -> Decision:
+        """(7,) requested action -> Decision, against the last observation."""
+        if self.obs is None:
+            raise ValueError("no observation yet: call observe() first")
+        unsafe, predicted = self._unsafe(action[None])
         fired = tuple(name for name in CONSTRAINTS if predicted[name][0])
         if not unsafe[0]:
-            return Decision(FORWARD, action.copy(), 1.0, current, fired)
-        safe = np.flatnonzero(~unsafe[:-1])  # scales > 0 with a safe prediction
+            return Decision(FORWARD, action.copy(), 1.0, self.current, fired)
+        candidates = np.repeat(action[None], len(self.scales) - 1, axis=0)
+        candidates[:, :ARM_DIM] *= self.scales[1:, None]
+        unsafe, _ = self._unsafe(candidates)
+        safe = np.flatnonzero(~unsafe[:-1])  # fractions > 0 whose prediction is safe
         if safe.size:
             k = int(safe[0])
-            return Decision(CLAMP, candidates[k], float(self.scales[k]), current, fired)
-        return Decision(REPLACE, hold_action(action[ACTION["gripper"]][0] > 0), 0.0, current, fired)
+            return Decision(CLAMP, candidates[k], float(self.scales[k + 1]), self.current, fired)
+        return Decision(REPLACE, hold_action(action[ACTION["gripper"]][0] > 0), 0.0, self.current, fired)
 
 
 class CommandWatchdog:

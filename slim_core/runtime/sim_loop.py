@@ -65,6 +65,45 @@ class LoopStats:
         }
 
 
+class RealTimePacer:
+    """When the next control step is due, for a simulation held to wall-clock time.
+
+    Step k is due at ``start + k * period``. A timer firing every period takes the steps on
+    time; after a stall (this VM pauses for 100+ ms now and then) the loop is behind, and
+    then each command that arrives may take the next step at once, so the graph catches up
+    in lockstep without skipping commands. A lag beyond ``max_lag_s`` is given up (the
+    schedule restarts from now) rather than raced through.
+    """
+
+    def __init__(self, period_s: float, max_lag_s: float = 0.5, early_s: float = 1e-3) -> None:
+        if period_s <= 0:
+            raise ValueError(f"period must be > 0 s, got {period_s}")
+        self.period_s = period_s
+        self.max_lag_s = max_lag_s
+        self.early_s = early_s  # timers may fire a hair before the grid point
+        self._start: float | None = None
+        self._steps = 0
+        self.restarts = 0
+
+    def due(self, now: float) -> bool:
+        if self._start is None:
+            return True
+        deadline = self._start + self._steps * self.period_s
+        if now - deadline > self.max_lag_s:
+            self._start, self._steps = now, 0
+            self.restarts += 1
+        return now >= self._start + self._steps * self.period_s - self.early_s
+
+    def behind(self, now: float) -> bool:
+        """Due already before the timer's next tick: a step may be taken right away."""
+        return self._start is not None and self.due(now)
+
+    def stepped(self, now: float) -> None:
+        if self._start is None:
+            self._start = now
+        self._steps += 1
+
+
 class SimLoop:
     """One PandaWorld (n_envs=1) driven by commands as they arrive."""
 
@@ -91,7 +130,7 @@ class SimLoop:
         """Advance one control step with the queued command, or hold."""
         if self._pending is None:
             action = hold_action(self._close_gripper)
-            self.stats.missed += len(self.stats.step_times) > 0  # the first step has nothing to answer
+            self.stats.missed += bool(self.stats.command_times)  # steps before the first command miss nothing
         else:
             action = self._pending
         self._pending = None
@@ -102,6 +141,10 @@ class SimLoop:
         self.stats.step_times.append(now)
         self.stats.sim_time += self.control_dt
         return result
+
+    def restart_stats(self) -> None:
+        """Start a fresh measurement window (e.g. once every node of the graph is up)."""
+        self.stats = LoopStats(awaiting_since=self.stats.awaiting_since)
 
     def published(self, now: float) -> None:
         self.stats.on_publish(now)

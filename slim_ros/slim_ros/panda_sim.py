@@ -9,6 +9,7 @@ answering the last observation arrives, or after one control period without one.
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime import topics
 from slim_core.runtime.messages import ERROR, node_status
-from slim_core.runtime.sim_loop import SimLoop
+from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command
 from slim_core.world.world import PandaWorld, WorldConfig
 from slim_ros.plumbing import qos, run, stamp_ns, to_msg
@@ -56,8 +57,11 @@ class PandaSim(Node):
         self.create_subscription(Int64, topics.RESET, self.on_reset, qos(topics.RESET))
 
         period = self.loop.control_dt / self.real_time_factor if self.real_time_factor > 0 else self.loop.control_dt
+        self.pacer = RealTimePacer(period) if self.real_time_factor > 0 else None
         self.timer = self.create_timer(period, self.on_timer)
         self.publish_state()
+        # SIGUSR1 restarts the statistics window: benchmarks send it once the whole graph is up.
+        signal.signal(signal.SIGUSR1, lambda *_: self.loop.restart_stats())
         mode = f"{self.real_time_factor:g}x real time" if self.real_time_factor > 0 else "lockstep (unthrottled)"
         self.get_logger().info(f"panda_sim ready: {config.control_hz:g} Hz control, {mode}, {config.n_cubes} cube(s)")
 
@@ -83,6 +87,7 @@ class PandaSim(Node):
 
     # ------------------------------------------------------------------ callbacks
     def on_command(self, msg: Joy) -> None:
+        received = time.perf_counter()
         now = self.get_clock().now().nanoseconds
         try:
             action = validate_arm_command(
@@ -92,17 +97,20 @@ class PandaSim(Node):
         except InvalidMessage as error:
             self.reject(str(error))
             return
-        answers_latest = self.loop.submit(action, time.perf_counter())
-        if answers_latest and self.real_time_factor == 0:
+        answers_latest = self.loop.submit(action, received)
+        # Lockstep, or catching up after a stall: the answer to the last observation steps at once.
+        if answers_latest and (self.pacer is None or self.pacer.behind(time.perf_counter())):
             self.advance()
 
     def on_timer(self) -> None:
-        if self.real_time_factor == 0 and self.loop.stats.awaiting_since is not None:
-            # Lockstep: only step on the timer when the graph did not answer within a period.
-            since = time.perf_counter() - self.loop.stats.awaiting_since
-            if since < self.loop.control_dt:
-                return
-        self.advance()
+        now = time.perf_counter()
+        waiting = self.loop.stats.awaiting_since
+        # An answer still in flight takes the step itself when it lands (lockstep, catching up);
+        # one that has not come within a control period is given up: hold.
+        if waiting is not None and now - waiting < self.loop.control_dt:
+            return
+        if self.pacer is None or self.pacer.due(now):
+            self.advance()
 
     def on_reset(self, msg: Int64) -> None:
         self.loop.reset(None if msg.data < 0 else int(msg.data))
@@ -111,7 +119,10 @@ class PandaSim(Node):
 
     # ------------------------------------------------------------------ helpers
     def advance(self) -> None:
-        self.loop.step(time.perf_counter())
+        now = time.perf_counter()
+        if self.pacer is not None:
+            self.pacer.stepped(now)
+        self.loop.step(now)
         self.publish_state()
 
     def publish_state(self) -> None:

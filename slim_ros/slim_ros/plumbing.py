@@ -43,24 +43,26 @@ def stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
-    """Start one node on a SingleThreadedExecutor; shut down cleanly on Ctrl-C / SIGTERM.
+def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:
+    """Start node(s) on one SingleThreadedExecutor; shut down cleanly on Ctrl-C / SIGTERM.
 
     The MultiThreadedExecutor of rclpy 7.1.6 collapses to a few Hz, hence single-threaded.
     The network rule is checked before rclpy touches DDS.
     """
+    factories = node_factory if isinstance(node_factory, tuple) else (node_factory,)
     require_confinement("this node")
     rclpy.init(args=args)
-    node = None
+    nodes: list[Node] = []
     try:
-        node = node_factory()
         executor = SingleThreadedExecutor()
-        executor.add_node(node)
+        for factory in factories:
+            nodes.append(factory())
+            executor.add_node(nodes[-1])
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        if node is not None:
+        for node in nodes:
             close = getattr(node, "close", None)
             if close is not None:
                 close()

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
@@ -50,7 +49,6 @@ class SafetyMonitorNode(Node):
         self.monitor = SafetyMonitor.for_world(build_model(SceneSpec(physics_dt=config.physics_dt)), config, clamp_levels)
         self.watchdog = CommandWatchdog(timeout_s)
         self.stamp_policy = StampPolicy(max_age_s=max_age_s)
-        self.obs: np.ndarray | None = None
         self.holding_reported = False
         self.close_gripper = False
 
@@ -67,9 +65,11 @@ class SafetyMonitorNode(Node):
 
     def on_observation(self, msg: Float64MultiArray) -> None:
         try:
-            self.obs = validate_observation(msg.data)
+            obs = validate_observation(msg.data)
         except InvalidMessage as error:
             self.report(ERROR, f"dropped observation: {error}")
+            return
+        self.monitor.observe(obs)
 
     def on_request(self, msg: Joy) -> None:
         now = self.now_ns()
@@ -81,12 +81,12 @@ class SafetyMonitorNode(Node):
         except InvalidMessage as error:
             self.report(ERROR, f"dropped arm command: {error}")
             return
-        if self.obs is None:
+        if self.monitor.obs is None:
             self.report(WARN, "no observation yet: cannot judge commands, holding")
             return
         self.watchdog.feed(now)
         self.holding_reported = False
-        decision = self.monitor.decide(self.obs, action)
+        decision = self.monitor.decide(action)
         self.close_gripper = bool(decision.action[-1] > 0)
         # Keep the request's stamp: downstream, staleness refers to the observation it answers.
         self.pub_cmd.publish(to_msg(Joy, joy_command(stamp_ns(msg.header.stamp), decision.action, msg.header.frame_id)))

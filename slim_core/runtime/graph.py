@@ -1,0 +1,112 @@
+"""Start the slim graph as separate processes where ``ros2 launch`` does not exist.
+
+Each node runs as ``python -m slim_ros.<node> --ros-args --params-file <yaml> -p ...`` (the
+same entry points colcon installs to lib/slim_ros/), logs to its own file, and is stopped
+with SIGINT (rclpy's clean shutdown), then SIGKILL if it hangs. No rclpy in this module:
+the caller must already be inside the loopback-only namespace (``netns.require_confinement``).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+PARAMS_FILE = REPO_ROOT / "slim_ros" / "config" / "slim_ros.yaml"
+NODES = ("panda_sim", "skill_executor", "safety_monitor", "recorder")
+READY_MARK = "ready"
+
+
+def ros_value(value: object) -> str:
+    """A Python value in ROS parameter syntax (`-p name:=value`)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        if any(isinstance(v, float) for v in value):  # ROS arrays hold one type: [1.0, 0] must be doubles
+            value = [float(v) for v in value]
+        return "[" + ",".join(ros_value(v) for v in value) + "]"
+    if isinstance(value, str):
+        return value if value else "''"
+    return repr(value)
+
+
+def node_command(node: str, params_file: Path = PARAMS_FILE, overrides: dict[str, object] | None = None) -> list[str]:
+    if node not in NODES:
+        raise ValueError(f"unknown node {node!r}; slim_ros has {', '.join(NODES)}")
+    command = [sys.executable, "-m", f"slim_ros.{node}", "--ros-args", "--params-file", str(params_file)]
+    for name, value in (overrides or {}).items():
+        command += ["-p", f"{name}:={ros_value(value)}"]
+    return command
+
+
+def _environment() -> dict[str, str]:
+    env = dict(os.environ)
+    # Run the checkout's code even when slim is not pip-installed (slim_ros lives in slim_ros/slim_ros).
+    paths = [str(REPO_ROOT), str(REPO_ROOT / "slim_ros")]
+    env["PYTHONPATH"] = os.pathsep.join(paths + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
+    env.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "0")
+    return env
+
+
+@dataclass
+class Graph:
+    """Node processes of one graph run."""
+
+    log_dir: Path
+    params_file: Path = PARAMS_FILE
+    overrides: dict[str, dict[str, object]] = field(default_factory=dict)
+    processes: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def start(self, nodes: tuple[str, ...] = NODES[:3]) -> None:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        env = _environment()
+        for node in nodes:
+            log = (self.log_dir / f"{node}.log").open("wb")
+            self.processes[node] = subprocess.Popen(
+                node_command(node, self.params_file, self.overrides.get(node)), stdout=log, stderr=subprocess.STDOUT, env=env
+            )
+
+    def log(self, node: str) -> str:
+        return (self.log_dir / f"{node}.log").read_text(errors="replace")
+
+    def wait_ready(self, timeout_s: float = 60.0) -> None:
+        """Block until every node has logged that it is ready; RuntimeError if one dies or times out."""
+        deadline = time.monotonic() + timeout_s
+        waiting = set(self.processes)
+        while waiting:
+            for node in sorted(waiting):
+                if self.processes[node].poll() is not None:
+                    raise RuntimeError(f"{node} exited with {self.processes[node].returncode}:\n{self.log(node)[-2000:]}")
+                if f"{node} {READY_MARK}" in self.log(node):
+                    waiting.discard(node)
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"not ready after {timeout_s:.0f} s: {sorted(waiting)}")
+            time.sleep(0.05)
+
+    def signal(self, node: str, signum: int) -> None:
+        self.processes[node].send_signal(signum)
+
+    def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
+        """SIGINT every node (clean shutdown), SIGKILL what is still alive after timeout_s."""
+        for proc in self.processes.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        codes = {}
+        for node, proc in self.processes.items():
+            try:
+                codes[node] = proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                codes[node] = proc.wait()
+        return codes
+
+    def __enter__(self) -> "Graph":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

@@ -1,0 +1,33 @@
+# Parameters of the slim graph (ros2 launch slim_ros skills_launch.py / slim ros run).
+# Every parameter is declared with a description in its node: `ros2 param describe /panda_sim control_hz`.
+panda_sim:
+  ros__parameters:
+    control_hz: 20.0
+    real_time_factor: 1.0       # 0 = lockstep: step as soon as the graph answers
+    n_cubes: 1
+    seed: 0
+    episode_steps: 200
+    publish_clock: false
+    command_frames: ["world"]
+    command_max_age_s: 0.25
+    stats_path: ""
+
+skill_executor:
+  ros__parameters:
+    policy_path: ""             # empty = policies/slim/policy.pt (untrained, loudly logged, if missing)
+    initial_skill: [0.0]        # [0.0] = wait for /slim/skill
+    deterministic: true
+    torch_threads: 1
+    frame_id: "world"
+
+safety_monitor:
+  ros__parameters:
+    control_hz: 20.0
+    command_timeout_s: 0.25
+    command_max_age_s: 0.25
+    command_frames: ["world"]
+    clamp_levels: 11
+
+recorder:
+  ros__parameters:
+    output_dir: "runs/ros_bag"

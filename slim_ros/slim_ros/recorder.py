@@ -1,0 +1,66 @@
+"""recorder: writes the graph's topics to a rosbag2-compatible MCAP bag, byte for byte.
+
+Subscribes raw (rclpy hands over the CDR bytes it received, nothing is decoded) and gives
+them to the same ``BagWriter`` plain-Python runs use, so ``slim replay`` / ``slim analyze``
+read a ROS run without ROS. Messages are logged at their receipt time.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from datetime import datetime
+from pathlib import Path
+
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+
+from slim_core.recording.bag import BagWriter
+from slim_core.runtime.topics import GRAPH, LINKS, RECORDER
+from slim_ros.plumbing import qos, run
+
+RECORDED = tuple(link.topic.name for link in GRAPH if RECORDER in link.subscribers)
+
+
+def message_class(msgtype: str) -> type:
+    """'sensor_msgs/msg/Joy' -> sensor_msgs.msg.Joy"""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+class Recorder(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        declare = lambda name, default, text: self.declare_parameter(  # noqa: E731
+            name, default, ParameterDescriptor(description=text)).value
+        output_dir = declare("output_dir", "", "bag folder to create; empty = runs/ros_bag_<date-time>")
+        names = declare("topics", list(RECORDED), "topics to record (from the graph table)")
+        unknown = sorted(set(names) - set(LINKS))
+        if unknown:
+            raise ValueError(f"cannot record {unknown}: not in the graph table ({', '.join(LINKS)})")
+        path = Path(output_dir or f"runs/ros_bag_{datetime.now():%Y%m%d_%H%M%S}")
+        self.writer = BagWriter(path)
+        for name in names:
+            msgtype = LINKS[name].topic.msgtype
+            self.writer.add_topic(name, msgtype, LINKS[name].topic.qos)
+            self.create_subscription(message_class(msgtype), name, self._writer_for(name, msgtype), qos(name), raw=True)
+        # Chunks are also closed on a timer, so a quiet graph still reaches the disk.
+        self.create_timer(self.writer.flush_period_s, self.writer.flush)
+        self.get_logger().info(f"recorder ready: recording {len(names)} topics to {path}")
+
+    def _writer_for(self, name: str, msgtype: str):
+        def write(data: bytes) -> None:
+            self.writer.write_raw(name, msgtype, data, self.get_clock().now().nanoseconds)
+        return write
+
+    def close(self) -> None:
+        self.writer.close()
+        self.get_logger().info(f"bag closed: {self.writer.message_count} messages in {self.writer.path}")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(Recorder, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
