@@ -69,7 +69,7 @@ def arrays_from_bag(bag: BagReader) -> RunArrays:
         goals = bag.decoded(T.GOAL)
         goal_stamps = np.array([stamp for stamp, _ in goals], dtype=np.int64)
         goal_index = np.array([_waypoint_of(messages.point_to_array(msg.point), waypoints, bag) for _, msg in goals])
-        current = np.searchsorted(goal_stamps, stamps, side="right") - 1  # latest goal at or before each step
+        current = np.searchsorted(goal_stamps, stamps, side="left") - 1  # a goal published at s drives the steps after s
         if np.any(current < 0):
             raise BagError(f"{bag.mcap_path}: steps recorded before the first {T.GOAL} message")
         run.waypoints, run.waypoint_index = waypoints, goal_index[current]

@@ -1,0 +1,98 @@
+"""``slim demo``, ``slim replay`` and ``slim analyze``: run, watch and analyse recorded runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    demo = subparsers.add_parser(
+        "demo", help="run the shipped skill policy through several skills; record bag, .rrd, PNG, metrics (no ROS)")
+    demo.add_argument("--out", type=Path, default=None, help="output folder (default runs/demo-<timestamp>)")
+    demo.add_argument("--policy", type=Path, default=None, help="policy file (default: the shipped policies/slim/policy.pt)")
+    demo.add_argument("--skills", type=int, default=8, help="skills to show, one episode each (default 8)")
+    demo.add_argument("--steps", type=int, default=200, help="control steps per skill (default 200 = 10 s)")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--spawn", action="store_true", help="also stream live to a Rerun viewer")
+    demo.set_defaults(run=run_demo)
+
+    replay = subparsers.add_parser("replay", help="turn a recorded bag into the Rerun view (.rrd file or a viewer)")
+    replay.add_argument("bag", metavar="RUN", type=Path, help="bag folder (metadata.yaml + .mcap), .mcap file, or a demo output folder")
+    replay.add_argument("--rrd", type=Path, default=None, help="write the view to this .rrd file")
+    replay.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
+    replay.add_argument("--serve", action="store_true", help="serve the view over gRPC for a remote viewer")
+    replay.add_argument("--allow-truncated", action="store_true", help="read the complete chunks of an interrupted recording")
+    replay.set_defaults(run=run_replay)
+
+    analyze = subparsers.add_parser("analyze", help="the paper's metrics from a recorded bag's topics alone")
+    analyze.add_argument("bag", metavar="RUN", type=Path, help="bag folder, .mcap file, or a demo output folder")
+    analyze.add_argument("--json", type=Path, default=None, help="write the metrics here (default <bag>/analysis.json)")
+    analyze.add_argument("--png", type=Path, default=None, help="also write the trajectory plot here")
+    analyze.add_argument("--allow-truncated", action="store_true", help="read the complete chunks of an interrupted recording")
+    analyze.set_defaults(run=run_analyze)
+
+
+def _bag_path(run: Path) -> Path:
+    """A demo output folder holds its bag in bag/; anything else is the bag itself."""
+    return run / "bag" if (run / "bag" / "metadata.yaml").is_file() else run
+
+
+def _fail(command: str, error: Exception) -> int:
+    print(f"slim {command}: error: {error}", file=sys.stderr)
+    return 1
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    from slim_core.recording.demo import DemoConfig, print_summary
+    from slim_core.recording.demo import run_demo as demo
+
+    out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    try:
+        result = demo(DemoConfig(out=out, policy=args.policy, skills=args.skills, steps_per_skill=args.steps,
+                                 seed=args.seed, spawn=args.spawn))
+    except ValueError as error:
+        return _fail("demo", error)
+    print_summary(result)
+    return 0
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from slim_core.recording import rerun_view
+    from slim_core.recording.bag import BagReader
+
+    if args.rrd is None and not (args.spawn or args.serve):
+        return _fail("replay", ValueError("say where the view goes: --rrd OUT.rrd, --spawn or --serve"))
+    try:
+        bag = BagReader(_bag_path(args.bag), allow_truncated=args.allow_truncated)
+        rec = rerun_view.open_recording(args.rrd, spawn=args.spawn, serve=args.serve)
+        logged = rerun_view.replay(bag, rec)
+        rerun_view.finish_recording(rec)
+    except ValueError as error:  # BagError and SchemaError are ValueErrors with one-line messages
+        return _fail("replay", error)
+    note = " (interrupted recording: complete chunks only)" if bag.truncated else ""
+    print(f"{logged} of {len(bag)} messages from {bag.mcap_path} logged{note}" + (f" -> {args.rrd}" if args.rrd else ""))
+    return 0
+
+
+def run_analyze(args: argparse.Namespace) -> int:
+    from slim_core.recording.analyze import analyze_bag, format_table
+    from slim_core.recording.bag import BagReader
+    from slim_core.recording.plots import plot_trajectories
+
+    bag_path = _bag_path(args.bag)
+    try:
+        bag = BagReader(bag_path, allow_truncated=args.allow_truncated)
+        result = analyze_bag(bag)
+        if args.png:
+            plot_trajectories(bag, args.png)
+    except ValueError as error:
+        return _fail("analyze", error)
+    out = args.json or (bag_path if bag_path.is_dir() else bag_path.parent) / "analysis.json"
+    out.write_text(json.dumps({"bag": str(bag.mcap_path), "truncated": bag.truncated, "metrics": result}, indent=2) + "\n")
+    print(format_table(result))
+    print(f"json: {out}" + (f"   png: {args.png}" if args.png else ""))
+    return 0

@@ -1,0 +1,134 @@
+"""Recorded world runs: offline analysis equals online metrics exactly, the Rerun view holds
+the expected entities (read back with Rerun's own reader), and the commands fail cleanly."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from slim_core import metrics
+from slim_core.cli import main
+from slim_core.layout import OBS
+from slim_core.recording import rerun_view
+from slim_core.recording import topics as T
+from slim_core.recording.analyze import RunArrays, analyze_bag, run_metrics
+from slim_core.recording.bag import BagReader, BagWriter
+from slim_core.recording.record import WorldRecorder
+from slim_core.world import PandaWorld
+
+WAYPOINTS = np.array([[0.5, 0.0, 0.025], [0.55, 0.05, 0.025], [0.6, 0.0, 0.1]])
+
+
+def record_waypoint_run(path: Path, steps: int = 60, seed: int = 1):
+    """Random actions in one world while the goal walks along WAYPOINTS, one every 20 steps;
+    returns the online per-step arrays collected from the StepResults."""
+    world = PandaWorld(n_envs=1, seed=seed)
+    rng = np.random.default_rng(seed)
+    positions, unsafe, index = [], [], []
+    constraints: dict[str, list[bool]] = {}
+    with BagWriter(path) as bag:
+        recorder = WorldRecorder(bag, world)
+        recorder.record_waypoints(WAYPOINTS)
+        recorder.record_skill(np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0]))
+        for t in range(steps):
+            k = min(t // 20, len(WAYPOINTS) - 1)
+            recorder.record_goal(WAYPOINTS[k])
+            action = rng.uniform(-1, 1, size=(1, 7))
+            result = world.step(action)
+            recorder.record_step(action, result)
+            positions.append(OBS.get(result.final_obs[0], "object_pos").copy())
+            unsafe.append(bool(result.unsafe[0]))
+            index.append(k)
+            for name, fired in result.constraints.items():
+                constraints.setdefault(name, []).append(bool(fired[0]))
+    return RunArrays(np.array(positions), np.array(unsafe), {k: np.array(v) for k, v in constraints.items()},
+                     n_skills=1, waypoints=WAYPOINTS, waypoint_index=np.array(index))
+
+
+@pytest.fixture(scope="module")
+def waypoint_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("recorded") / "run"
+    return path, record_waypoint_run(path)
+
+
+def test_offline_analysis_equals_online_metrics_exactly(waypoint_run) -> None:
+    path, online_arrays = waypoint_run
+    online = run_metrics(online_arrays)
+    offline = analyze_bag(BagReader(path))
+    assert offline == online  # exact: same float64 values through the same slim_core.metrics functions
+    # and these are the paper's metrics, not just equal dicts
+    assert offline["coverage"] == metrics.coverage(online_arrays.object_positions) >= 1
+    assert offline["safety_ratio"] == 1.0 - np.mean(online_arrays.unsafe)
+    assert set(offline) >= {"trajectory/overall_success", "trajectory/max_distance", "trajectory/points_success",
+                            "trajectory/safety_rate"}
+    assert offline["steps"] == 60
+
+
+def test_replay_rrd_holds_the_scene_series_and_events(waypoint_run, tmp_path: Path) -> None:
+    path, online_arrays = waypoint_run
+    rrd = tmp_path / "view.rrd"
+    rec = rerun_view.open_recording(rrd)
+    logged = rerun_view.replay(BagReader(path), rec)
+    rerun_view.finish_recording(rec)
+    assert logged > 5 * 60
+
+    reader = rr.chunk.RrdReader(rrd)
+    assert len(reader.recordings()) == 1 and len(reader.blueprints()) == 1
+    entities = set(reader.store().schema().entity_paths())
+    expected = {
+        "/world/table", "/world/cubes/cube0", "/world/cubes/cube0/cube0_geom", "/world/ee", "/world/goal",
+        "/world/waypoints", "/world/trajectories/ee/skill0", "/world/trajectories/cube/skill0",
+        "/rewards/reach", "/rewards/safety", "/safety/unsafe", "/goal/distance", "/skill/z", "/events",
+    } | {f"/safety/{name}" for name in online_arrays.constraints}
+    assert len(online_arrays.constraints) == 5
+    assert expected <= entities, expected - entities
+    # Every Panda link of the model, moved by a transform, with its own geoms below it.
+    for link in ("panda_link0", "panda_link4", "panda_hand", "panda_leftfinger"):
+        assert f"/world/panda/{link}" in entities
+        assert any(e.startswith(f"/world/panda/{link}/") for e in entities)
+
+
+def test_analyze_command_prints_table_and_writes_json(waypoint_run, tmp_path: Path, capsys) -> None:
+    path, online_arrays = waypoint_run
+    out = tmp_path / "analysis.json"
+    assert main(["analyze", str(path), "--json", str(out), "--png", str(tmp_path / "traj.png")]) == 0
+    printed = capsys.readouterr().out
+    assert "coverage" in printed and "trajectory/points_success" in printed
+    assert json.loads(out.read_text())["metrics"] == run_metrics(online_arrays)
+    assert (tmp_path / "traj.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("command", ["analyze", "replay"])
+def test_bad_input_gives_one_line_error_and_nonzero_exit(command: str, tmp_path: Path, capsys) -> None:
+    extra = ["--rrd", str(tmp_path / "x.rrd")] if command == "replay" else []
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"\x89MCAP0\r\n" + b"\x01" + b"\xff" * 40)
+    assert main([command, str(garbage), *extra]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "garbage.mcap" in err and "Traceback" not in err
+
+    with BagWriter(tmp_path / "clock_only") as bag:
+        bag.write(T.CLOCK, {"clock": {"sec": 0, "nanosec": 0}}, 0)
+    assert main([command, str(tmp_path / "clock_only"), *extra]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no messages on" in err and "clock_only" in err
+
+
+def test_demo_records_bag_rrd_png_and_metrics_that_analyze_reproduces(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--skills", "2", "--steps", "15"]) == 0
+    printed = capsys.readouterr()
+    assert "policy:" in printed.out and "coverage" in printed.out
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["metrics"]["steps"] == 30 and saved["metrics"]["skills"] == 2
+    assert analyze_bag(BagReader(out / "bag")) == saved["metrics"]
+    assert (out / "trajectories.png").stat().st_size > 10_000
+    entities = set(rr.chunk.RrdReader(out / "run.rrd").store().schema().entity_paths())
+    assert {"/world/trajectories/cube/skill1", "/world/panda/panda_hand", "/events"} <= entities
+    # The output folder is not overwritten.
+    assert main(["demo", "--out", str(out), "--skills", "1", "--steps", "2"]) == 1
+    assert "not empty" in capsys.readouterr().err
