@@ -34,8 +34,8 @@ from slim_ros.plumbing import qos, run, stamp_ns, to_msg
 
 
 class PandaSim(Node):
-    def __init__(self) -> None:
-        super().__init__("panda_sim")
+    def __init__(self, **node_options) -> None:
+        super().__init__("panda_sim", **node_options)
         p = self._declare_parameters()
         config = WorldConfig(n_cubes=p["n_cubes"], control_hz=p["control_hz"], episode_steps=p["episode_steps"])
         self.loop = SimLoop(PandaWorld(config, n_envs=1, seed=p["seed"]))

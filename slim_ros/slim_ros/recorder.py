@@ -29,8 +29,8 @@ def message_class(msgtype: str) -> type:
 
 
 class Recorder(Node):
-    def __init__(self) -> None:
-        super().__init__("recorder")
+    def __init__(self, **node_options) -> None:
+        super().__init__("recorder", **node_options)
         declare = lambda name, default, text: self.declare_parameter(  # noqa: E731
             name, default, ParameterDescriptor(description=text)).value
         output_dir = declare("output_dir", "", "bag folder to create; empty = runs/ros_bag_<date-time>")

@@ -31,8 +31,8 @@ _LEVEL = {FORWARD: OK, CLAMP: WARN}
 
 
 class SafetyMonitorNode(Node):
-    def __init__(self) -> None:
-        super().__init__("safety_monitor")
+    def __init__(self, **node_options) -> None:
+        super().__init__("safety_monitor", **node_options)
         declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
             name, default, ParameterDescriptor(description=text, **kw)).value
         control_hz = declare("control_hz", 20.0, "control rate of the world (prediction horizon, hold rate)",

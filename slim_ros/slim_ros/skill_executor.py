@@ -27,8 +27,8 @@ from slim_ros.plumbing import qos, run, to_msg
 
 
 class SkillExecutorNode(Node):
-    def __init__(self) -> None:
-        super().__init__("skill_executor")
+    def __init__(self, **node_options) -> None:
+        super().__init__("skill_executor", **node_options)
         declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
             name, default, ParameterDescriptor(description=text, **kw)).value
         policy_path = declare("policy_path", "", "skill policy file; empty = the shipped policies/slim/policy.pt")

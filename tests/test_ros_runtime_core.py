@@ -1,0 +1,236 @@
+"""The ROS runtime's logic without ROS: validation, the monitor's decision, pacing, the sim loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slim_core.layout import ACTION, OBS
+from slim_core.runtime import netns
+from slim_core.runtime.graph import node_command, ros_value
+from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, CommandWatchdog, SafetyMonitor, hold_action
+from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
+from slim_core.runtime.topics import GRAPH, graph_table
+from slim_core.runtime.validation import (
+    InvalidMessage,
+    StampPolicy,
+    action_command,
+    validate_arm_command,
+    validate_observation,
+    validate_skill,
+)
+from slim_core.world.world import PandaWorld, WorldConfig
+
+NOW = 1_000_000_000_000  # ns
+POLICY = StampPolicy(max_age_s=0.25, max_future_s=0.05)
+
+
+def command(axes=(0.0,) * 6, buttons=(0,), stamp_ns=NOW, frame_id="world"):
+    return validate_arm_command(axes, buttons, stamp_ns=stamp_ns, now_ns=NOW, frame_id=frame_id,
+                                frames=("world",), stamp_policy=POLICY)
+
+
+# ---------------------------------------------------------------- validation
+def test_valid_command_becomes_the_world_action():
+    action = command(axes=(0.5, -1.0, 0.0, 0.0, 0.25, 1.0), buttons=(1,))
+    np.testing.assert_array_equal(action, [0.5, -1.0, 0.0, 0.0, 0.25, 1.0, 1.0])  # gripper bit 1 -> +1 (close)
+    assert command(buttons=(0,))[ACTION["gripper"]][0] == -1.0
+    arm, close = action_command(action)
+    assert close and np.array_equal(arm, action[:6])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "reason"),
+    [
+        ({"axes": (np.nan, 0, 0, 0, 0, 0)}, "NaN/Inf at index [0]"),
+        ({"axes": (0, 0, 0, 0, np.inf, 0)}, "NaN/Inf at index [4]"),
+        ({"axes": (0.0,) * 7}, "has 7 values, expected 6"),
+        ({"axes": (0, 0, 1.5, 0, 0, 0)}, "axis 2 = 1.5 is outside [-1, 1]"),
+        ({"buttons": (2,)}, "gripper 0 (open) or 1 (close)"),
+        ({"buttons": ()}, "gripper 0 (open) or 1 (close)"),
+        ({"frame_id": "panda_hand"}, "unknown frame_id 'panda_hand'"),
+        ({"frame_id": ""}, "unknown frame_id ''"),
+        ({"stamp_ns": NOW - 300_000_000}, "stale: stamped 300 ms ago (max 250 ms)"),
+        ({"stamp_ns": NOW + 100_000_000}, "100 ms in the future"),
+        ({"stamp_ns": 0}, "no stamp"),
+    ],
+)
+def test_bad_commands_are_rejected_with_the_reason(kwargs, reason):
+    with pytest.raises(InvalidMessage, match=reason.replace("[", r"\[").replace("]", r"\]").replace("(", r"\(").replace(")", r"\)")):
+        command(**kwargs)
+
+
+def test_float32_rounding_of_one_is_accepted():
+    # 1.0 computed in float64, sent as float32 and read back: within the tolerance, clipped to 1.
+    assert command(axes=(np.float32(1.0000001), 0, 0, 0, 0, 0))[0] == 1.0
+
+
+def test_skill_is_normalized_and_degenerate_skills_rejected():
+    np.testing.assert_allclose(validate_skill([3.0, 4.0, 0, 0, 0, 0]), [0.6, 0.8, 0, 0, 0, 0])  # |(3,4)| = 5
+    with pytest.raises(InvalidMessage, match="cannot be normalized"):
+        validate_skill([0.0] * 6)
+    with pytest.raises(InvalidMessage, match="has 5 values, expected 6"):
+        validate_skill([1.0] * 5)
+    with pytest.raises(InvalidMessage, match="NaN/Inf"):
+        validate_skill([np.nan, 1, 0, 0, 0, 0])
+    with pytest.raises(InvalidMessage, match="has 41 values, expected 42"):
+        validate_observation(np.zeros(41))
+
+
+# ---------------------------------------------------------------- the monitor
+@pytest.fixture(scope="module")
+def world():
+    world = PandaWorld(WorldConfig(), n_envs=1, seed=0)
+    yield world
+    world.close()
+
+
+@pytest.fixture()
+def monitor(world):
+    monitor = SafetyMonitor.for_world(world.model, world.config)
+    monitor.observe(world.reset(seed=0)[0])
+    return monitor
+
+
+def test_ready_pose_is_safe_and_small_commands_pass(monitor):
+    assert not any(monitor.current.values())
+    decision = monitor.decide(np.array([0.5, 0.0, -0.5, 0.0, 0.0, 0.5, 1.0]))
+    assert decision.kind == FORWARD and decision.scale == 1.0 and decision.fired == ()
+
+
+def test_too_fast_rotation_is_clamped_to_the_largest_safe_fraction(monitor):
+    # |omega| = max_delta_rot * |(1,1,1)| / control_dt = 0.1 * 1.732 / 0.05 = 3.46 rad/s > 2 (ee_angular_speed_max).
+    # At 0.5: 1.73 rad/s (safe); at 0.6: 2.08 rad/s (unsafe) -> the grid's largest safe fraction is 0.5.
+    decision = monitor.decide(np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, -1.0]))
+    assert decision.kind == CLAMP and "ee_velocity" in decision.fired
+    assert decision.scale == pytest.approx(0.5)
+    np.testing.assert_allclose(decision.action, [0, 0, 0, 0.5, 0.5, 0.5, -1.0])
+
+
+def test_too_fast_translation_is_clamped_until_every_constraint_holds(monitor):
+    # |v| = 0.03 * 1.732 / 0.05 = 1.039 m/s > 1.0 (ee_velocity alone would allow 0.9: 0.935 m/s); the
+    # joints needed for that tool speed also exceed their limits, so the fraction kept is smaller still.
+    decision = monitor.decide(np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0, -1.0]))
+    assert decision.kind == CLAMP and {"ee_velocity", "joint_velocity"} <= set(decision.fired)
+    assert 0.0 < decision.scale <= 0.9
+    kept = monitor.decide(decision.action)
+    assert kept.kind == FORWARD  # the clamped command itself passes
+
+
+def test_leaving_the_workspace_is_clamped(world, monitor):
+    obs = world.reset(seed=0)[0].copy()
+    OBS.get(obs, "ee_pos")[2] = 0.010  # 1 cm above the table; the workspace floor is 0.005 m
+    monitor.observe(obs)
+    # z' = 0.010 - 0.03 s >= 0.005  <=>  s <= 0.167: of the grid 1.0, 0.9, ... only 0.1 is safe.
+    decision = monitor.decide(np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]))
+    assert decision.kind == CLAMP and decision.fired == ("workspace",)
+    assert decision.scale == pytest.approx(0.1)
+
+
+def test_without_a_safe_fraction_the_command_is_replaced_by_a_hold(world):
+    monitor = SafetyMonitor.for_world(world.model, world.config, clamp_levels=2)  # only 1.0 and 0.0
+    monitor.observe(world.reset(seed=0)[0])
+    decision = monitor.decide(np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]))
+    assert decision.kind == REPLACE and decision.scale == 0.0
+    np.testing.assert_array_equal(decision.action, hold_action(close_gripper=True))
+
+
+def test_an_unsafe_state_is_reported_as_the_training_indicator_sees_it(world, monitor):
+    obs = world.reset(seed=0)[0].copy()
+    OBS.get(obs, "joint_vel")[0] = 5.0  # above 0.9 * 2.175 rad/s
+    current = monitor.observe(obs)
+    expected = world.safety.evaluate(obs[None], np.array([False]))
+    assert current == {name: bool(v[0]) for name, v in expected.items()}
+    assert current["joint_velocity"] and not current["workspace"]
+
+
+def test_prediction_is_conservative_against_the_real_world(world, monitor):
+    # The OSC covers at most the commanded delta in one control step: the monitor predicts the full delta.
+    obs = world.reset(seed=0)[0]
+    action = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+    predicted = monitor._predictor.predict(obs, action[None])[0]
+    real = world.step(action[None]).obs[0]
+    moved_real = np.linalg.norm(OBS.get(real, "ee_pos") - OBS.get(obs, "ee_pos"))
+    moved_predicted = np.linalg.norm(OBS.get(predicted, "ee_pos") - OBS.get(obs, "ee_pos"))
+    assert moved_predicted == pytest.approx(0.03)
+    assert 0.005 < moved_real <= moved_predicted
+
+
+def test_watchdog_expires_after_the_timeout():
+    dog = CommandWatchdog(timeout_s=0.25)
+    assert dog.expired(0) and dog.silence_s(0) is None  # nothing received yet: hold
+    dog.feed(1_000_000_000)
+    assert not dog.expired(1_200_000_000)
+    assert dog.expired(1_300_000_000) and dog.silence_s(1_300_000_000) == pytest.approx(0.3)
+    with pytest.raises(ValueError):
+        CommandWatchdog(0.0)
+
+
+# ---------------------------------------------------------------- pacing and the sim loop
+def test_pacer_keeps_the_grid_and_catches_up_after_a_stall():
+    pacer = RealTimePacer(period_s=0.05, max_lag_s=0.5)
+    assert pacer.due(10.0)
+    pacer.stepped(10.0)
+    assert not pacer.due(10.02) and not pacer.behind(10.02)
+    assert pacer.due(10.0495)  # a timer 0.5 ms early still takes the step
+    pacer.stepped(10.05)
+    # A 150 ms stall: steps 2, 3 and 4 were due at 10.10, 10.15, 10.20 -> three steps owed at 10.20.
+    owed = 0
+    while pacer.behind(10.20):
+        pacer.stepped(10.20)
+        owed += 1
+    assert owed == 3
+    # A lag beyond max_lag_s restarts the schedule instead of racing through it.
+    assert pacer.due(20.0) and pacer.restarts == 1
+    pacer.stepped(20.0)
+    assert not pacer.due(20.01)
+
+
+def test_sim_loop_applies_each_command_once_then_holds(world):
+    loop = SimLoop(world)
+    start = OBS.get(loop.obs, "ee_pos").copy()
+    loop.published(0.0)
+    assert loop.submit(np.array([1.0, 0, 0, 0, 0, 0, 1.0]), 0.002)  # answers the observation
+    assert not loop.submit(np.array([1.0, 0, 0, 0, 0, 0, 1.0]), 0.003)  # a second answer: not counted twice
+    loop.step(0.05)
+    moved = OBS.get(loop.obs, "ee_pos") - start
+    assert moved[0] > 0.005
+    loop.published(0.05)
+    loop.step(0.10)  # nothing arrived: hold, the gripper stays closing, one missed command
+    assert loop.stats.missed == 1
+    assert loop.stats.latencies == [pytest.approx(0.002)]
+    summary = loop.stats.summary(20.0)
+    assert summary["steps"] == 2 and summary["sim_realtime_factor"] == pytest.approx(2 * 0.05 / 0.05)
+
+
+# ---------------------------------------------------------------- plumbing
+@pytest.mark.ros
+def test_this_suite_runs_confined():
+    # scripts/test.sh runs pytest through scripts/netns-run; the namespace holds only lo.
+    assert netns.interfaces() == ["lo"] and netns.loopback_is_up()
+    assert netns.is_confined()
+
+
+def test_confinement_problems_name_what_is_missing(monkeypatch):
+    monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    problems = netns.confinement_problems()
+    assert "ROS_AUTOMATIC_DISCOVERY_RANGE is not LOCALHOST" in problems and "ROS_DOMAIN_ID is not set" in problems
+    monkeypatch.delenv(netns.ALLOW_NETWORK_ENV, raising=False)
+    with pytest.raises(RuntimeError, match="refusing to start ROS 2"):
+        netns.require_confinement()
+
+
+def test_parameter_overrides_use_ros_syntax():
+    assert ros_value(True) == "true" and ros_value("") == "''"
+    assert ros_value([1.0, 0, 0]) == "[1.0,0.0,0.0]"  # ROS arrays are one type
+    cmd = node_command("panda_sim", overrides={"real_time_factor": 0.0})
+    assert cmd[1:3] == ["-m", "slim_ros.panda_sim"] and cmd[-2:] == ["-p", "real_time_factor:=0.0"]
+    with pytest.raises(ValueError, match="unknown node"):
+        node_command("teleop")
+
+
+def test_every_graph_topic_has_one_publisher_side_and_is_in_the_table():
+    table = graph_table()
+    for link in GRAPH:
+        assert f"`{link.topic.name}`" in table and link.publishers and link.subscribers
