@@ -1,0 +1,124 @@
+"""Helpers for the in-process ROS tests: a graph of real slim nodes plus a probe node, all on
+one SingleThreadedExecutor with its own rclpy context. Waits are on conditions (matched
+endpoints, received messages), never fixed sleeps."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Joy
+from std_msgs.msg import Float64MultiArray, Int64
+
+from slim_core.recording import topics as rec
+from slim_core.runtime import topics
+from slim_ros.plumbing import qos
+
+
+class Probe(Node):
+    """Stands in for the user: publishes skills and commands, records what the graph says."""
+
+    def __init__(self, context) -> None:
+        super().__init__("probe", context=context)
+        self.commands: list[Joy] = []  # what the simulator is sent (/slim/arm_command)
+        self.requests: list[Joy] = []
+        self.safety: list[DiagnosticArray] = []
+        self.diagnostics: list[DiagnosticArray] = []
+        self.observations: list[Float64MultiArray] = []
+        for topic, kind, store in (
+            (rec.ARM_COMMAND, Joy, self.commands),
+            (topics.ARM_COMMAND_REQUEST, Joy, self.requests),
+            (rec.SAFETY, DiagnosticArray, self.safety),
+            (topics.DIAGNOSTICS, DiagnosticArray, self.diagnostics),
+            (rec.OBSERVATION, Float64MultiArray, self.observations),
+        ):
+            self.create_subscription(kind, topic, store.append, qos(topic))
+        self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
+        self.pub_request = self.create_publisher(Joy, topics.ARM_COMMAND_REQUEST, qos(topics.ARM_COMMAND_REQUEST))
+        self.pub_command = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
+        self.pub_observation = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
+        self.pub_reset = self.create_publisher(Int64, topics.RESET, qos(topics.RESET))
+
+    def joy(self, axes, buttons=(0,), frame_id: str = "world", age_s: float = 0.0) -> Joy:
+        msg = Joy()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.get_clock().now().nanoseconds - int(age_s * 1e9), 1_000_000_000)
+        msg.header.frame_id = frame_id
+        msg.axes = [float(a) for a in axes]
+        msg.buttons = list(buttons)
+        return msg
+
+    def statuses(self, node: str) -> list[str]:
+        """Messages of every /diagnostics status published by ``node`` so far."""
+        return [s.message for array in self.diagnostics for s in array.status if s.name == node]
+
+
+def float_array(values) -> Float64MultiArray:
+    msg = Float64MultiArray()
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def overrides(params: dict[str, object]) -> list[Parameter]:
+    return [Parameter(name, value=value) for name, value in params.items()]
+
+
+@dataclass
+class RosGraph:
+    context: object
+    executor: SingleThreadedExecutor
+    nodes: dict[str, Node]
+    probe: Probe
+    removed: list[str] = field(default_factory=list)
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def spin_for(self, duration_s: float) -> None:
+        """Let the graph run (it is real time: the simulator steps at its own pace)."""
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def remove(self, name: str) -> None:
+        node = self.nodes.pop(name)
+        self.executor.remove_node(node)
+        getattr(node, "close", lambda: None)()
+        node.destroy_node()
+        self.removed.append(name)
+
+    def shutdown(self) -> None:
+        for name in list(self.nodes):
+            self.remove(name)
+        self.probe.destroy_node()
+        self.executor.shutdown()
+        rclpy.shutdown(context=self.context)
+
+
+def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
+    """Create the given slim nodes (name -> parameter overrides) and a probe in one executor."""
+    from slim_ros.composed import NODE_CLASSES
+
+    import importlib
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    nodes = {}
+    for name, params in node_params.items():
+        module, cls = NODE_CLASSES[name]
+        node_class = getattr(importlib.import_module(module), cls)
+        nodes[name] = node_class(context=context, parameter_overrides=overrides(params))
+        executor.add_node(nodes[name])
+    probe = Probe(context)
+    executor.add_node(probe)
+    return RosGraph(context, executor, nodes, probe)

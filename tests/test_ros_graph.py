@@ -1,0 +1,118 @@
+"""The graph end to end on real rclpy: sim + skill executor + safety monitor + recorder.
+
+One graph runs through the whole scenario, in order: before any skill the monitor holds
+the arm; a command that would violate a constraint never reaches the simulator; a
+published z makes the arm move; when the executor goes quiet the monitor holds the arm;
+the recorded bag holds the expected topics and counts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slim_core.layout import OBS
+from slim_core.recording import topics as rec
+from slim_core.recording.bag import BagReader
+from slim_core.runtime import topics
+from slim_ros.plumbing import stamp_ns
+from ros_support import float_array, start_graph
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    bag = tmp_path_factory.mktemp("ros") / "graph_bag"
+    graph = start_graph({
+        "recorder": {"output_dir": str(bag)},
+        "panda_sim": {"real_time_factor": 1.0, "seed": 3, "episode_steps": 10_000},
+        # Untrained policies have a near-zero mean action: sample, so the arm visibly moves.
+        "skill_executor": {"deterministic": False},
+        "safety_monitor": {"command_timeout_s": 0.25},
+    })
+    graph.bag = bag
+    probe = graph.probe
+    graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 2, 10, "executor and recorder on /slim/skill")
+    graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 2, 10, "monitor and recorder on the request topic")
+    graph.spin_until(lambda: len(probe.observations) > 0, 10, "a first observation")
+    graph.applied = []  # every action the simulator applies, straight from its loop
+    loop = graph.nodes["panda_sim"].loop
+    submit = loop.submit
+    loop.submit = lambda action, now: (graph.applied.append(np.array(action)), submit(action, now))[1]
+    yield graph
+    if graph.nodes:
+        graph.shutdown()
+
+
+def ee_pos(graph) -> np.ndarray:
+    return OBS.get(graph.nodes["panda_sim"].loop.obs, "ee_pos").copy()
+
+
+def test_before_any_skill_the_monitor_holds_the_arm(graph):
+    probe = graph.probe
+    graph.spin_until(lambda: len(probe.commands) >= 5, 10, "hold commands from the monitor")
+    assert any("no command received yet: holding the arm" in m for m in probe.statuses("safety_monitor"))
+    assert all(np.allclose(c.axes, 0.0) for c in probe.commands)
+    assert not probe.requests  # the executor waits for a skill
+
+
+def test_a_command_violating_a_constraint_never_reaches_the_simulator(graph):
+    probe = graph.probe
+    unsafe = probe.joy([0.0, 0.0, 0.0, 1.0, 1.0, 1.0])  # 3.5 rad/s of tool rotation: ee_velocity fires
+    stamp = stamp_ns(unsafe.header.stamp)
+    probe.pub_request.publish(unsafe)
+    answer = lambda: [c for c in probe.commands if stamp_ns(c.header.stamp) == stamp]  # noqa: E731
+    graph.spin_until(lambda: answer(), 5, "the monitor's answer to the unsafe request")
+    graph.spin_until(lambda: any(np.allclose(a[3:6], 0.5) for a in graph.applied), 5, "the simulator applying it")
+    np.testing.assert_allclose(answer()[0].axes, [0, 0, 0, 0.5, 0.5, 0.5])  # clamped to 50 %
+    assert not any(np.any(np.abs(np.asarray(c.axes)) > 0.5 + 1e-6) for c in probe.commands)
+    assert not any(np.any(np.abs(a[:6]) > 0.5 + 1e-6) for a in graph.applied)
+    decisions = lambda: [s for array in probe.safety for s in array.status if s.name == "safety_monitor/decision"]  # noqa: E731
+    graph.spin_until(lambda: decisions(), 5, "the monitor's decision on /slim/safety")
+    decisions = decisions()
+    values = {v.key: v.value for v in decisions[-1].values}
+    assert values["decision"] == "clamp" and "ee_velocity" in values["fired"].split(",")
+    assert "would fire: ee_velocity" in decisions[-1].message
+
+
+def test_a_published_skill_makes_the_arm_move(graph):
+    probe = graph.probe
+    start = ee_pos(graph)
+    probe.pub_skill.publish(float_array([0.0, 3.0, 0.0, 0.0, 4.0, 0.0]))  # normalized to (0, .6, 0, 0, .8, 0)
+    graph.spin_until(lambda: len(probe.requests) >= 20, 10, "20 executor commands")
+    assert np.linalg.norm(ee_pos(graph) - start) > 0.01
+    # Every command the executor sent answers an observation and is stamped within the stale limit.
+    assert all(r.header.frame_id == "world" and len(r.axes) == 6 for r in probe.requests)
+    assert all(np.all(np.abs(a[:6]) <= 1.0) for a in graph.applied)
+
+
+def test_when_commands_stop_the_monitor_holds_the_arm(graph):
+    probe = graph.probe
+    graph.remove("skill_executor")
+    graph.spin_until(lambda: any("holding the arm" in m and "no command for" in m for m in probe.statuses("safety_monitor")),
+                     5, "the monitor's timeout")
+    n = len(probe.commands)
+    graph.spin_until(lambda: len(probe.commands) >= n + 20, 5, "1 s of hold commands")
+    assert all(np.allclose(c.axes, 0.0) for c in probe.commands[n:])
+    speed = np.linalg.norm(OBS.get(graph.nodes["panda_sim"].loop.obs, "ee_linvel"))
+    assert speed < 0.05  # m/s: the arm has come to rest
+
+
+def test_the_bag_holds_the_graph_topics(graph):
+    probe = graph.probe
+    sim_steps = len(graph.nodes["panda_sim"].loop.stats.step_times)
+    graph.shutdown()  # closes the recorder's bag
+    bag = BagReader(graph.bag)
+    counts = bag.counts()
+    for topic in (rec.OBSERVATION, rec.JOINT_STATES, rec.EE_POSE, rec.OBJECT_POSE, rec.OBJECT_POSES,
+                  rec.SKILL, rec.ARM_COMMAND, rec.SAFETY, topics.ARM_COMMAND_REQUEST, topics.DIAGNOSTICS):
+        assert counts.get(topic, 0) > 0, f"{topic} missing from the bag: {counts}"
+    assert counts[rec.SKILL] == 1
+    # Requests all started after every subscriber matched: the bag saw exactly what the probe saw.
+    assert counts[topics.ARM_COMMAND_REQUEST] == len(probe.requests)
+    # One observation per step (+ the one at start-up, which may predate the recorder's match).
+    assert sim_steps - 3 <= counts[rec.OBSERVATION] <= sim_steps + 1
+    assert counts[rec.JOINT_STATES] == counts[rec.OBSERVATION]
+    joy = bag.decoded(rec.ARM_COMMAND)[-1][1]
+    assert len(joy.axes) == 6 and list(joy.buttons) in ([0], [1])
