@@ -192,3 +192,17 @@ def test_skill_schedule_redraws_at_segment_ends_and_episode_ends():
     np.testing.assert_array_equal(redrawn, [True, False])
     np.testing.assert_array_equal(schedule.skills[1], second[1])
     np.testing.assert_array_equal(schedule.steps_in_segment, [0, 1])
+
+
+def test_running_norm_merges_batches_like_one_population():
+    from slim_core.learning.networks import RunningNorm
+
+    norm = RunningNorm(2)
+    norm.update(torch.tensor([[1.0, 10.0], [3.0, 10.0]]))
+    norm.update(torch.tensor([[5.0, 40.0], [7.0, 40.0], [9.0, 40.0], [11.0, 40.0]]))
+    # column 0: 1, 3, ..., 11 -> mean 6, population var (25 + 9 + 1 + 1 + 9 + 25) / 6 = 70 / 6
+    # column 1: 10, 10, 40, 40, 40, 40 -> mean 30, var (400 * 2 + 100 * 4) / 6 = 200
+    # (up to the 1e-4 pseudo-count of the initial mean 0 / var 1 prior)
+    torch.testing.assert_close(norm.mean, torch.tensor([6.0, 30.0], dtype=torch.float64), atol=0, rtol=1e-4)
+    torch.testing.assert_close(norm.var, torch.tensor([70.0 / 6.0, 200.0], dtype=torch.float64), atol=0, rtol=1e-4)
+    torch.testing.assert_close(norm(torch.tensor([[6.0, 30.0]])), torch.zeros(1, 2), atol=1e-4, rtol=0)

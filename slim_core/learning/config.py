@@ -73,8 +73,10 @@ class TrainConfig:
     skill_input: tuple[str, ...] = OBS.names
     """observation fields phi / the discriminator see (the full state, as the paper's LSD baseline)"""
     phi_hidden: tuple[int, ...] = (256, 256)
-    phi_lr: float = 1e-4
-    phi_epochs: int = 1
+    phi_lr: float = 1e-3
+    """phi / discriminator step size: 1e-4 left phi near its initialization for the first hundreds
+    of iterations (discovery reward ~1e-4), with only a few steps per PPO iteration"""
+    phi_epochs: int = 2
     """passes over the batch for phi / the discriminator each iteration"""
     phi_minibatches: int = 4
 
