@@ -112,16 +112,19 @@ def _strings_bytes(texts: tuple[str, ...]) -> bytes:
     return bytes(w.buf[4:])
 
 
+_PADS = tuple(b"\x00" * n for n in range(8))
+
+
 def _pad(offset: int, size: int) -> bytes:
-    return b"\x00" * (-offset % size)
+    return _PADS[-offset % size]
 
 
 def _f64_sequence_bytes(offset: int, values: np.ndarray) -> bytes:
     """uint32 count (4-aligned ``offset``), padding to 8 and the doubles, from payload ``offset``."""
-    values = np.ascontiguousarray(values, dtype="<f8").reshape(-1)
-    if not len(values):
+    values = np.asarray(values, dtype=np.float64)  # native order: little endian on every platform slim runs on
+    if not values.size:
         return _U32.pack(0)
-    return _U32.pack(len(values)) + _pad(offset + 4, 8) + values.tobytes()
+    return _U32.pack(values.size) + _PADS[-(offset + 4) % 8] + values.tobytes()
 
 
 def _joint_state(msg: Mapping[str, Any], w: CdrWriter) -> None:

@@ -74,21 +74,29 @@ class WorldRecorder:
         self.steps += 1
         stamp, e, write = self.stamp_ns, self.env, self._write
         obs = result.final_obs[e]
-        joint_pos, joint_vel = obs[OBS["joint_pos"]], obs[OBS["joint_vel"]]
-        positions = np.concatenate([joint_pos[:7], [joint_pos[7] / 2] * 2])
-        velocities = np.concatenate([joint_vel[:7], [joint_vel[7] / 2] * 2])
+        joints = np.empty((2, 9))
+        joints[0, :7], joints[1, :7] = obs[_ARM_POS], obs[_ARM_VEL]
+        joints[0, 7:], joints[1, 7:] = obs[_GRIPPER_POS] / 2, obs[_GRIPPER_VEL] / 2
         unsafe = bool(result.unsafe[e])
         constraints = {name: bool(fired[e]) for name, fired in result.constraints.items()}
         rewards = {"reach": float(result.reach_reward[e]), "safety": -float(unsafe)}
-        rewards.update(extra_rewards or {})
+        if extra_rewards:
+            rewards.update(extra_rewards)
 
         write(T.CLOCK, messages.clock(stamp), stamp)
-        write(T.JOINT_STATES, messages.joint_state(stamp, self.joint_names, positions, velocities), stamp)
-        write(T.EE_POSE, messages.pose_stamped(stamp, obs[OBS["ee_pos"]], obs[OBS["ee_quat"]]), stamp)
-        write(T.OBJECT_POSE, messages.pose_stamped(stamp, obs[OBS["object_pos"]], obs[OBS["object_quat"]]), stamp)
+        write(T.JOINT_STATES, messages.joint_state(stamp, self.joint_names, joints[0], joints[1]), stamp)
+        write(T.EE_POSE, messages.pose_stamped(stamp, obs[_EE_POS], obs[_EE_QUAT]), stamp)
+        write(T.OBJECT_POSE, messages.pose_stamped(stamp, obs[_OBJECT_POS], obs[_OBJECT_QUAT]), stamp)
         if self.n_cubes > 1:
             write(T.OBJECT_POSES, messages.pose_array(stamp, self.world.object_poses()[e]), stamp)
         write(T.OBSERVATION, messages.observation(obs), stamp)
         write(T.ARM_COMMAND, messages.arm_command(actions[e]), stamp)
         write(T.REWARDS, messages.rewards(rewards), stamp)
         write(T.SAFETY, messages.safety(stamp, constraints, unsafe), stamp)
+
+
+# Observation fields, looked up once.
+_ARM_POS = slice(OBS["joint_pos"].start, OBS["joint_pos"].start + 7)
+_ARM_VEL = slice(OBS["joint_vel"].start, OBS["joint_vel"].start + 7)
+_GRIPPER_POS, _GRIPPER_VEL = OBS["joint_pos"].stop - 1, OBS["joint_vel"].stop - 1
+_EE_POS, _EE_QUAT, _OBJECT_POS, _OBJECT_QUAT = (OBS[f] for f in ("ee_pos", "ee_quat", "object_pos", "object_quat"))
