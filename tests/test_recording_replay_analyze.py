@@ -132,3 +132,68 @@ def test_demo_records_bag_rrd_png_and_metrics_that_analyze_reproduces(tmp_path: 
     # The output folder is not overwritten.
     assert main(["demo", "--out", str(out), "--skills", "1", "--steps", "2"]) == 1
     assert "not empty" in capsys.readouterr().err
+
+
+def rrd_events(path: Path) -> list[str]:
+    """Texts of the /events text log in an .rrd file, read with Rerun's own reader."""
+    texts = []
+    for chunk in rr.chunk.RrdReader(path).store().stream():
+        if chunk.entity_path == "/events":
+            texts += [row[0] for row in chunk.to_record_batch().column("TextLog:text").to_pylist()]
+    return texts
+
+
+def test_events_log_skill_switches_goals_and_ros_diagnostics(waypoint_run, tmp_path: Path) -> None:
+    path, _ = waypoint_run
+    rrd = tmp_path / "view.rrd"
+    rec = rerun_view.open_recording(rrd)
+    rerun_view.replay(BagReader(path), rec)
+    rerun_view.finish_recording(rec)
+    events = rrd_events(rrd)
+    assert events[0] == "trajectory of 3 waypoints"
+    assert "skill 0: z = [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]" in events
+    assert sum(e.startswith("new goal") for e in events) == 3  # one per waypoint, every 20 steps
+
+    # A ROS run's /diagnostics warnings and errors become events too.
+    with BagWriter(tmp_path / "ros") as bag:
+        world = PandaWorld(n_envs=1, seed=0)
+        recorder = WorldRecorder(bag, world)
+        action = np.zeros((1, 7))
+        recorder.record_step(action, world.step(action))
+        bag.add_topic(T.DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray")
+        status = {"level": 2, "name": "safety_monitor", "message": "command held: workspace", "hardware_id": "", "values": []}
+        bag.write(T.DIAGNOSTICS, {"header": {"stamp": {"sec": 0, "nanosec": 50_000_000}, "frame_id": ""}, "status": [status]}, 50_000_000)
+    rec = rerun_view.open_recording(tmp_path / "ros.rrd")
+    rerun_view.replay(BagReader(tmp_path / "ros"), rec)
+    rerun_view.finish_recording(rec)
+    assert "safety_monitor: command held: workspace" in rrd_events(tmp_path / "ros.rrd")
+
+
+def test_several_cubes_are_recorded_and_shown(tmp_path: Path) -> None:
+    from slim_core.world import WorldConfig
+
+    world = PandaWorld(WorldConfig(n_cubes=3), n_envs=1, seed=2)
+    with BagWriter(tmp_path / "cubes") as bag:
+        recorder = WorldRecorder(bag, world)
+        for _ in range(5):
+            action = np.zeros((1, 7))
+            recorder.record_step(action, world.step(action))
+    reader = BagReader(tmp_path / "cubes")
+    assert reader.counts()[T.OBJECT_POSES] == 5
+    assert len(reader.decoded(T.OBJECT_POSES)[-1][1].poses) == 3
+    rec = rerun_view.open_recording(tmp_path / "cubes.rrd")
+    rerun_view.replay(reader, rec)
+    rerun_view.finish_recording(rec)
+    entities = set(rr.chunk.RrdReader(tmp_path / "cubes.rrd").store().schema().entity_paths())
+    assert {"/world/cubes/cube0", "/world/cubes/cube1", "/world/cubes/cube2/cube2_geom"} <= entities
+
+
+def test_interrupted_recording_is_refused_unless_allowed(waypoint_run, tmp_path: Path, capsys) -> None:
+    path, _ = waypoint_run
+    cut = tmp_path / "cut.mcap"
+    data = (path / "run_0.mcap").read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.8)])  # what a killed recorder leaves: no summary, no footer
+    assert main(["analyze", str(cut)]) == 1
+    assert "--allow-truncated" in capsys.readouterr().err
+    assert main(["replay", str(cut), "--rrd", str(tmp_path / "cut.rrd"), "--allow-truncated"]) == 0
+    assert "interrupted recording" in capsys.readouterr().out

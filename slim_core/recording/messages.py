@@ -25,7 +25,7 @@ Msg = dict[str, Any]
 
 SAFETY_STATUS_NAME = "slim/safety"
 UNSAFE_KEY = "unsafe"
-OK, ERROR = 0, 2  # diagnostic_msgs/DiagnosticStatus levels
+OK, WARN, ERROR = 0, 1, 2  # diagnostic_msgs/DiagnosticStatus levels
 
 
 def stamp(stamp_ns: int) -> Msg:

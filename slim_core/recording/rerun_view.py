@@ -12,7 +12,8 @@ Entity paths:
   world/goal, world/waypoints              current goal and the trajectory's waypoints
   rewards/<component>, safety/unsafe, safety/<constraint>, goal/distance   time series
   skill/z                                  the 6 skill coordinates
-  events                                   text log: skill switches, unsafe states, waypoints
+  events                                   text log: skill switches, unsafe states, goals reached,
+                                           warnings and errors from /diagnostics (ROS runs)
 """
 
 from __future__ import annotations
@@ -295,4 +296,12 @@ _HANDLERS = {
     T.SAFETY: lambda lg, m, _: lg.log_safety(*messages.safety_from_diagnostics(m)),
     T.GOAL: lambda lg, m, _: lg.log_goal(messages.point_to_array(m.point)),
     T.WAYPOINTS: lambda lg, m, _: lg.log_waypoints(np.array([messages.point_to_array(p.pose.position) for p in m.poses])),
+    T.DIAGNOSTICS: lambda lg, m, _: _diagnostics(lg, m),
 }
+
+
+def _diagnostics(logger: RerunLogger, msg) -> None:
+    for status in msg.status:
+        level = status.level if isinstance(status.level, int) else ord(status.level)
+        if level >= messages.WARN:
+            logger.event(f"{status.name}: {status.message}", level="WARN" if level == messages.WARN else "ERROR")

@@ -21,6 +21,9 @@ REWARDS = "/slim/rewards"
 GOAL = "/slim/goal"
 WAYPOINTS = "/slim/waypoints"
 CLOCK = "/clock"
+# The standard ROS health topic: ROS runs record it (see slim_core.runtime.topics); the Rerun
+# view shows its warnings and errors (rejected commands, safety holds) as events.
+DIAGNOSTICS = "/diagnostics"
 
 WORLD_FRAME = "world"
 
