@@ -253,3 +253,14 @@ def test_fill_ros_message_builds_rclpy_messages() -> None:
     assert [p.position.z for p in msg.poses] == [0.3, 0.6] and msg.poses[1].orientation.x == 1.0
     array = messages.fill_ros_message(Float64MultiArray(), messages.rewards({"reach": 2.0, "safety": 0.0}))
     assert {k: v.tolist() for k, v in messages.array_fields(array).items()} == {"reach": [2.0], "safety": [0.0]}
+
+
+def test_callers_may_mutate_their_own_message_dicts() -> None:
+    # Only the blocks messages.py shares are encoded once; a caller's own dict is encoded afresh.
+    status = {"level": 1, "name": "node", "message": "first", "hardware_id": "", "values": []}
+    msg = {"header": messages.header(0), "status": [status]}
+    first = cdr.encode("diagnostic_msgs/msg/DiagnosticArray", msg)
+    status["message"] = "second, longer"
+    second = cdr.encode("diagnostic_msgs/msg/DiagnosticArray", msg)
+    decoded = TYPESTORE.deserialize_cdr(second, "diagnostic_msgs/msg/DiagnosticArray")
+    assert first != second and decoded.status[0].message == "second, longer"

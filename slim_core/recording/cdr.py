@@ -164,26 +164,32 @@ def _path(msg: Mapping[str, Any], w: CdrWriter) -> None:
         _pose_stamped(pose_stamped, w)
 
 
-# Encoded blocks by identity: messages.py reuses one dict per layout (and per safety status),
-# and this cache holds a reference to each dict so that its id stays its own. Blocks start
-# 4-aligned, so their bytes do not depend on where they sit in the message.
-_BLOCKS: dict[int, tuple[Mapping[str, Any], bytes]] = {}
+# Blocks that messages.py builds once and shares (layouts, safety statuses) are registered
+# with ``freeze``; their bytes are encoded once and reused. The registry holds a reference to
+# each dict, so its id stays its own. Any other dict is encoded afresh every time, so callers
+# may build and mutate their own. Blocks start 4-aligned: their bytes do not depend on where
+# they sit in a message.
+_FROZEN: dict[int, tuple[Mapping[str, Any], bytes]] = {}
 
 
-def _cached_block(block: Mapping[str, Any], encoder: Callable[[Mapping[str, Any], CdrWriter], None]) -> bytes:
-    cached = _BLOCKS.get(id(block))
+def freeze(block: Mapping[str, Any], encoder: Callable[[Mapping[str, Any], CdrWriter], None]) -> Mapping[str, Any]:
+    """Register a read-only block (with the encoder of its type) whose bytes may be reused."""
+    w = CdrWriter()
+    encoder(block, w)
+    _FROZEN[id(block)] = (block, bytes(w.buf[4:]))
+    return block
+
+
+def _block(block: Mapping[str, Any], encoder: Callable[[Mapping[str, Any], CdrWriter], None]) -> bytes:
+    cached = _FROZEN.get(id(block))
     if cached is not None and cached[0] is block:
         return cached[1]
     w = CdrWriter()
     encoder(block, w)
-    encoded = bytes(w.buf[4:])
-    if len(_BLOCKS) > 1024:  # blocks built per message by other callers: do not grow forever
-        _BLOCKS.clear()
-    _BLOCKS[id(block)] = (block, encoded)
-    return encoded
+    return bytes(w.buf[4:])
 
 
-def _layout(layout: Mapping[str, Any], w: CdrWriter) -> None:
+def encode_layout(layout: Mapping[str, Any], w: CdrWriter) -> None:
     w.u32(len(layout["dim"]))
     for dim in layout["dim"]:
         w.string(dim["label"])
@@ -192,7 +198,7 @@ def _layout(layout: Mapping[str, Any], w: CdrWriter) -> None:
     w.u32(layout["data_offset"])
 
 
-def _status(status: Mapping[str, Any], w: CdrWriter) -> None:
+def encode_status(status: Mapping[str, Any], w: CdrWriter) -> None:
     w.u8(status["level"])
     w.string(status["name"])
     w.string(status["message"])
@@ -204,7 +210,7 @@ def _status(status: Mapping[str, Any], w: CdrWriter) -> None:
 
 
 def _float64_multi_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
-    layout = _cached_block(msg["layout"], _layout)  # the layout opens the message: offset 0
+    layout = _block(msg["layout"], encode_layout)  # the layout opens the message: offset 0
     w.buf += layout
     w.buf += _f64_sequence_bytes(len(layout), msg["data"])
 
@@ -214,7 +220,7 @@ def _diagnostic_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
     w.u32(len(msg["status"]))
     for status in msg["status"]:
         w.align(4)
-        w.buf += _cached_block(status, _status)
+        w.buf += _block(status, encode_status)
 
 
 def _clock(msg: Mapping[str, Any], w: CdrWriter) -> None:

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from slim_core.layout import ACTION, OBS
+from slim_core.recording import cdr
 from slim_core.recording.topics import WORLD_FRAME
 
 Msg = dict[str, Any]
@@ -95,9 +96,10 @@ def float64_array(values: np.ndarray, fields: Sequence[tuple[str, int]]) -> Msg:
 
 @cache
 def _layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
-    """One shared (read-only) layout dict per field table, so the CDR encoder can cache its bytes."""
+    """One shared, read-only layout dict per field table, its CDR bytes encoded once."""
     dims = [{"label": label, "size": size, "stride": size} for label, size in fields]
-    return {"layout": {"dim": dims, "data_offset": 0}, "size": sum(size for _, size in fields)}
+    layout = cdr.freeze({"dim": dims, "data_offset": 0}, cdr.encode_layout)
+    return {"layout": layout, "size": sum(size for _, size in fields)}
 
 
 def observation(obs: np.ndarray) -> Msg:
@@ -126,17 +128,18 @@ def safety(stamp_ns: int, constraints: Mapping[str, bool], unsafe: bool) -> Msg:
 
 @cache
 def _safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
-    """One shared (read-only) status dict per combination, so the CDR encoder can cache its bytes."""
+    """One shared, read-only status dict per combination, its CDR bytes encoded once."""
     fired = [name for name, value in flags if value]
     values = [{"key": UNSAFE_KEY, "value": str(unsafe).lower()}]
     values += [{"key": name, "value": str(value).lower()} for name, value in flags]
-    return {
+    status = {
         "level": ERROR if unsafe else OK,
         "name": SAFETY_STATUS_NAME,
         "message": ("unsafe: " + ", ".join(fired)) if unsafe else "safe",
         "hardware_id": "panda",
         "values": values,
     }
+    return cdr.freeze(status, cdr.encode_status)
 
 
 def clock(stamp_ns: int) -> Msg:
