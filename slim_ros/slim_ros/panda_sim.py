@@ -141,8 +141,9 @@ class PandaSim(Node):
         self.pub_obs.publish(to_msg(Float64MultiArray, m.observation(obs)))
 
     def reject(self, reason: str) -> None:
-        self.get_logger().error(f"dropped arm command: {reason}")
-        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.get_clock().now().nanoseconds, self.get_name(), ERROR, reason)))
+        message = f"dropped arm command: {reason}"
+        self.get_logger().error(message)
+        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.get_clock().now().nanoseconds, self.get_name(), ERROR, message)))
 
     def close(self) -> None:
         summary = self.loop.stats.summary(self.loop.world.config.control_hz)

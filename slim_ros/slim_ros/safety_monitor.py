@@ -130,8 +130,11 @@ class SafetyMonitorNode(Node):
         self.pub_safety.publish(to_msg(DiagnosticArray, data))
 
     def report(self, level: int, message: str) -> None:
-        log = self.get_logger().error if level == ERROR else self.get_logger().warning
-        log(message)
+        # rclpy's logger binds one severity to each call site: two calls, not one with a chosen method.
+        if level == ERROR:
+            self.get_logger().error(message)
+        else:
+            self.get_logger().warning(message)
         self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.now_ns(), self.get_name(), level, message)))
 
 

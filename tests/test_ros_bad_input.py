@@ -1,0 +1,109 @@
+"""Every subscriber rejects bad input: one clear error on /diagnostics, the message dropped,
+the node still running, and nothing bad reaching the simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slim_core.layout import OBS_DIM
+from ros_support import float_array, start_graph
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def graph():
+    graph = start_graph({
+        "panda_sim": {"real_time_factor": 1.0},
+        "skill_executor": {},
+        "safety_monitor": {"command_timeout_s": 0.25},
+    })
+    probe = graph.probe
+    graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 1, 10, "the executor on /slim/skill")
+    graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 1, 10, "the monitor on the request topic")
+    graph.spin_until(lambda: probe.pub_command.get_subscription_count() >= 1, 10, "the simulator on /slim/arm_command")
+    graph.spin_until(lambda: probe.pub_observation.get_subscription_count() >= 2, 10, "executor and monitor on observations")
+    graph.applied = []
+    loop = graph.nodes["panda_sim"].loop
+    submit = loop.submit
+    loop.submit = lambda action, now: (graph.applied.append(np.array(action)), submit(action, now))[1]
+    yield graph
+    graph.shutdown()
+
+
+def expect_rejection(graph, node: str, *parts: str) -> None:
+    """Wait until ``node`` reports, on /diagnostics, a message that contains every one of ``parts``."""
+    graph.spin_until(lambda: any(all(p in m for p in parts) for m in graph.probe.statuses(node)), 5,
+                     f"{node} to report {parts}")
+
+
+BAD_COMMANDS = [
+    ("nan", dict(axes=[np.nan, 0, 0, 0, 0, 0]), "contains NaN/Inf at index [0]"),
+    ("inf", dict(axes=[0, 0, 0, 0, 0, -np.inf]), "contains NaN/Inf at index [5]"),
+    ("length", dict(axes=[0.1] * 7), "has 7 values, expected 6"),
+    ("range", dict(axes=[0, 0, 0, 0, 0, 1.2]), "axis 5 = 1.2 is outside [-1, 1]"),
+    ("buttons", dict(axes=[0] * 6, buttons=[3]), "gripper 0 (open) or 1 (close)"),
+    ("frame", dict(axes=[0] * 6, frame_id="map"), "unknown frame_id 'map'"),
+    ("stale", dict(axes=[0] * 6, age_s=1.0), "is stale: stamped"),
+]
+
+
+@pytest.mark.parametrize(("case", "fields", "reason"), BAD_COMMANDS, ids=[c[0] for c in BAD_COMMANDS])
+def test_monitor_rejects_bad_requests_and_keeps_running(graph, case, fields, reason):
+    probe = graph.probe
+    bad = probe.joy(**fields)
+    probe.pub_request.publish(bad)
+    expect_rejection(graph, "safety_monitor", reason)
+    assert all(c.header.stamp != bad.header.stamp for c in probe.commands)  # nothing forwarded
+    # Still alive: a valid request right after is forwarded.
+    good = probe.joy([0.1, 0, 0, 0, 0, 0])
+    probe.pub_request.publish(good)
+    graph.spin_until(lambda: any(c.header.stamp == good.header.stamp for c in probe.commands), 5, "the valid request forwarded")
+
+
+@pytest.mark.parametrize(("case", "fields", "reason"), BAD_COMMANDS, ids=[c[0] for c in BAD_COMMANDS])
+def test_simulator_rejects_bad_commands_sent_around_the_monitor(graph, case, fields, reason):
+    probe = graph.probe
+    probe.pub_command.publish(probe.joy(**fields))
+    expect_rejection(graph, "panda_sim", "dropped arm command: ", reason)
+    assert all(np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0) for a in graph.applied)
+    steps = len(graph.nodes["panda_sim"].loop.stats.step_times)
+    graph.spin_until(lambda: len(graph.nodes["panda_sim"].loop.stats.step_times) > steps + 2, 5, "the simulator stepping on")
+
+
+BAD_SKILLS = [
+    ("zero", [0.0] * 6, "cannot be normalized"),
+    ("nan", [np.nan, 1, 0, 0, 0, 0], "contains NaN/Inf at index [0]"),
+    ("length", [1.0] * 5, "has 5 values, expected 6"),
+]
+
+
+@pytest.mark.parametrize(("case", "values", "reason"), BAD_SKILLS, ids=[c[0] for c in BAD_SKILLS])
+def test_executor_rejects_bad_skills(graph, case, values, reason):
+    graph.probe.pub_skill.publish(float_array(values))
+    expect_rejection(graph, "skill_executor", "dropped skill vector: skill vector z " + reason)
+    # No valid skill has been sent yet in this module: the bad one must not have been selected.
+    assert graph.nodes["skill_executor"].executor_core.skill is None
+    assert not graph.probe.requests
+
+
+BAD_OBSERVATIONS = [
+    ("nan", np.r_[np.nan, np.zeros(OBS_DIM - 1)], "contains NaN/Inf at index [0]"),
+    ("length", np.zeros(OBS_DIM - 1), f"has {OBS_DIM - 1} values, expected {OBS_DIM}"),
+]
+
+
+@pytest.mark.parametrize(("case", "values", "reason"), BAD_OBSERVATIONS, ids=[c[0] for c in BAD_OBSERVATIONS])
+def test_executor_and_monitor_reject_bad_observations(graph, case, values, reason):
+    graph.probe.pub_observation.publish(float_array(values))
+    expect_rejection(graph, "skill_executor", "dropped observation: observation " + reason)
+    expect_rejection(graph, "safety_monitor", "dropped observation: observation " + reason)
+
+
+def test_executor_still_acts_after_all_the_bad_input(graph):
+    probe = graph.probe
+    probe.pub_skill.publish(float_array([1.0, 0, 0, 0, 0, 0]))
+    n = len(probe.requests)
+    graph.spin_until(lambda: len(probe.requests) >= n + 5, 10, "executor commands after a valid skill")
+    np.testing.assert_allclose(graph.nodes["skill_executor"].executor_core.skill, [1, 0, 0, 0, 0, 0])
