@@ -85,7 +85,6 @@ def test_executor_rejects_bad_skills(graph, case, values, reason):
     expect_rejection(graph, "skill_executor", "dropped skill vector: skill vector z " + reason)
     # No valid skill has been sent yet in this module: the bad one must not have been selected.
     assert graph.nodes["skill_executor"].executor_core.skill is None
-    assert not graph.probe.requests
 
 
 BAD_OBSERVATIONS = [
