@@ -119,10 +119,13 @@ def test_cli_train_resume_eval_and_export(tmp_path, capsys):
     assert len(summary["coverage"]) == 2 and 1 <= summary["coverage_mean"] <= 125
     assert 0.0 <= summary["safety_ratio_mean"] <= 1.0
     assert (run / "skills.png").stat().st_size > 10_000 and (run / "skills.json").is_file()
-    policy_file = tmp_path / "policy.pt"
-    assert main(["export-policy", str(run), str(policy_file)]) == 0
+    policy_file = tmp_path / "shipped" / "policy.pt"
+    assert main(["export-policy", str(run), str(policy_file), "--eval", str(run / "skills.json")]) == 0
     assert policy_file.stat().st_size < 5e6
     assert "8192 env steps" in SkillPolicy.load(policy_file).description
+    card = (tmp_path / "shipped" / "MODEL_CARD.md").read_text()
+    assert "8,192 env steps" in card and f"{summary['coverage_mean']:.1f} +- " in card
+    assert main(["export-policy", str(policy_file), str(tmp_path / "again.pt")]) == 2  # not a checkpoint
 
 
 def test_skill_policy_api(tmp_path):

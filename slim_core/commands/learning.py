@@ -40,6 +40,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export = subparsers.add_parser("export-policy", help="write the small acting-only policy file of a checkpoint")
     export.add_argument("checkpoint", type=Path, help="run folder or checkpoint.pt")
     export.add_argument("out", type=Path, help="policy file to write, e.g. policies/slim/policy.pt")
+    export.add_argument("--eval", type=Path, default=None, metavar="SKILLS_JSON", help="also write MODEL_CARD.md next to the policy, with this `slim eval skills` summary")
     export.set_defaults(run=run_export)
 
 
@@ -106,13 +107,51 @@ def run_eval_skills(args: argparse.Namespace) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from slim_core.learning.checkpoint import load_checkpoint
     from slim_core.learning.policy import SkillPolicy
 
     try:
-        policy = SkillPolicy.load(args.checkpoint)
+        state = load_checkpoint(args.checkpoint)
     except FileNotFoundError as error:
         print(f"slim export-policy: {error}", file=sys.stderr)
         return 2
+    if "policy" not in state:
+        print(f"slim export-policy: {args.checkpoint} is a policy file already, not a training checkpoint", file=sys.stderr)
+        return 2
+    policy = SkillPolicy.load(args.checkpoint)
     path = policy.save(args.out)
     print(f"{path} ({path.stat().st_size / 1e6:.2f} MB): {policy.description}")
+    if args.eval is not None:
+        card = path.parent / "MODEL_CARD.md"
+        card.write_text(model_card(state, json.loads(args.eval.read_text()), path.name))
+        print(f"{card}")
     return 0
+
+
+def model_card(state: dict, summary: dict, policy_name: str) -> str:
+    """MODEL_CARD.md: what the policy is, how it was trained and how it scores."""
+    from slim_core.learning.config import TrainConfig
+
+    config = TrainConfig.from_json(state["config"])
+    critics = ", ".join(f"{c.name} ({' + '.join(c.rewards)})" for c in config.critics)
+    return f"""# {config.name} skill policy
+
+`{policy_name}`: pi(a | s, z) of slim's `{config.name}` configuration, loaded with
+`slim_core.learning.policy.SkillPolicy.load` (torch `weights_only=True`). Input: the 42-D
+observation (`slim_core.layout.OBS`) and a unit skill vector z in R^6; output: the 7-D action
+(6-D delta pose in [-1, 1], gripper +1 close / -1 open).
+
+| | |
+|---|---|
+| configuration | `{config.name}`: critics {critics}; {config.n_envs} envs x {config.rollout_steps} steps per iteration; skill prior vMF kappa = {config.skill_kappa} (uniform on S^5), a new skill every {config.skill_segment_steps} steps |
+| training | {state["env_steps"]:,} env steps, {state["iteration"]} iterations, {state["wall_seconds"] / 60:.1f} min wall time, seed {state["seed"]}, CPU |
+| coverage | {summary["coverage_mean"]:.1f} +- {summary["coverage_std"]:.1f} of {summary["coverage_cells"]} cells (per seed: {summary["coverage"]}) |
+| safety ratio | {summary["safety_ratio_mean"]:.4f} +- {summary["safety_ratio_std"]:.4f} (per seed: {", ".join(f"{v:.4f}" for v in summary["safety_ratio"])}) |
+| evaluation | `slim eval skills`: {summary["n_skills"]} skills x {summary["steps"]} steps, deterministic actions, seeds {summary["seeds"]}; metrics from `slim_core.metrics` |
+
+Full configuration (JSON):
+
+```json
+{state["config"]}
+```
+"""

@@ -120,7 +120,8 @@ def plot_skill_trajectories(rollout: SkillRollout, path: str | Path, title: str 
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
-    ax.set_title(title or f"cube trajectories, {len(rollout.skills)} skills: coverage {rollout.coverage}/{box.n_cells}, safety {rollout.safety_ratio:.3f}")
+    stats = f"cube trajectories of {len(rollout.skills)} skills: coverage {rollout.coverage}/{box.n_cells}, safety {rollout.safety_ratio:.3f}"
+    ax.set_title(f"{title}\n{stats}" if title else stats, fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
