@@ -110,8 +110,6 @@ class BagWriter:
         self._writer = McapFileWriter(self._stream, library="slim")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
-        self._start_ns: int | None = None
-        self._end_ns = 0
         self._last_flush = time.monotonic()
         self.closed = False
         self._write_metadata()  # an interrupted bag still has a (message-less) metadata.yaml
@@ -158,14 +156,10 @@ class BagWriter:
     def _add(self, channel: _Channel, data: bytes, stamp_ns: int) -> None:
         if self.closed:
             raise ValueError(f"{self.path}: bag is closed")
-        stamp_ns = int(stamp_ns)
-        self._writer.add_message(channel.id, channel.count, stamp_ns, data)
+        writer = self._writer
+        writer.add_message(channel.id, channel.count, int(stamp_ns), data)
         channel.count += 1
-        if self._start_ns is None or stamp_ns < self._start_ns:
-            self._start_ns = stamp_ns
-        if stamp_ns > self._end_ns:
-            self._end_ns = stamp_ns
-        if time.monotonic() - self._last_flush >= self.flush_period_s or self._writer.chunk_bytes > self.chunk_size:
+        if time.monotonic() - self._last_flush >= self.flush_period_s or len(writer.chunk) > self.chunk_size:
             self.flush()
 
     def flush(self) -> None:
@@ -186,8 +180,8 @@ class BagWriter:
         self._write_metadata()
 
     def _write_metadata(self) -> None:
-        start = self._start_ns or 0
-        duration = max(0, self._end_ns - start)
+        start, end = self._writer.time_range()
+        duration = max(0, end - start)
         count = self.message_count
         info = {
             "version": ROSBAG2_VERSION,

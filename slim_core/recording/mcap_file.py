@@ -40,7 +40,7 @@ class McapFileWriter:
         self.message_count = 0
         self.start_time = 2**64 - 1
         self.end_time = 0
-        self._chunk = bytearray()
+        self.chunk = bytearray()  # message records of the open chunk
         self._index: dict[int, list[tuple[int, int]]] = defaultdict(list)
         self._chunk_start = 2**64 - 1
         self._chunk_end = 0
@@ -67,24 +67,25 @@ class McapFileWriter:
         return channel.id
 
     def add_message(self, channel_id: int, sequence: int, log_time: int, data: bytes) -> None:
-        self._index[channel_id].append((log_time, len(self._chunk)))
-        self._chunk += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, log_time)
-        self._chunk += data
+        chunk = self.chunk
+        self._index[channel_id].append((log_time, len(chunk)))
+        chunk += _MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time, log_time)
+        chunk += data
         if log_time < self._chunk_start:
             self._chunk_start = log_time
         if log_time > self._chunk_end:
             self._chunk_end = log_time
-        self.channel_counts[channel_id] += 1
 
-    @property
-    def chunk_bytes(self) -> int:
-        return len(self._chunk)
+    def time_range(self) -> tuple[int, int]:
+        """(first, last) log time of all messages added so far; (0, 0) before any."""
+        first, last = min(self.start_time, self._chunk_start), max(self.end_time, self._chunk_end)
+        return (first, last) if last >= first else (0, 0)
 
     def flush_chunk(self) -> None:
         """Write the open chunk and its message indexes, and hand them to the OS."""
-        if not self._chunk:
+        if not self.chunk:
             return
-        raw = bytes(self._chunk)
+        raw = bytes(self.chunk)
         compressed = self._compressor.compress(raw)
         chunk_offset = self.stream.tell()
         body = b"".join((
@@ -110,10 +111,12 @@ class McapFileWriter:
             message_index_offsets=index_offsets, message_index_length=position - chunk_offset - chunk_length,
             compression="zstd", compressed_size=len(compressed), uncompressed_size=len(raw),
         ))
-        self.message_count += sum(len(e) for e in self._index.values())
+        for channel_id, entries in self._index.items():
+            self.channel_counts[channel_id] += len(entries)
+            self.message_count += len(entries)
         self.start_time = min(self.start_time, self._chunk_start)
         self.end_time = max(self.end_time, self._chunk_end)
-        self._chunk = bytearray()
+        self.chunk = bytearray()  # message records of the open chunk
         self._index = defaultdict(list)
         self._chunk_start, self._chunk_end = 2**64 - 1, 0
         self.stream.flush()

@@ -71,13 +71,17 @@ def path(stamp_ns: int, points: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
     }
 
 
+_NO_EFFORT = np.zeros(0)
+_NO_EFFORT.flags.writeable = False
+
+
 def joint_state(stamp_ns: int, names: Sequence[str], positions: np.ndarray, velocities: np.ndarray) -> Msg:
     return {
         "header": header(stamp_ns, ""),
-        "name": list(names),
+        "name": tuple(names),
         "position": np.asarray(positions, dtype=np.float64),
         "velocity": np.asarray(velocities, dtype=np.float64),
-        "effort": np.zeros(0),
+        "effort": _NO_EFFORT,
     }
 
 
