@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "slim_core.commands.bench",
     "slim_core.commands.learning",
     "slim_core.commands.recording",
+    "slim_core.commands.ros",
 )
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PARAMS_FILE = REPO_ROOT / "slim_ros" / "config" / "slim_ros.yaml"
 NODES = ("panda_sim", "skill_executor", "safety_monitor", "recorder")
+BASELINE_NODE = "hold_responder"  # benchmarks only: the latency floor of one round trip
 READY_MARK = "ready"
 
 
@@ -36,8 +37,8 @@ def ros_value(value: object) -> str:
 
 
 def node_command(node: str, params_file: Path = PARAMS_FILE, overrides: dict[str, object] | None = None) -> list[str]:
-    if node not in NODES:
-        raise ValueError(f"unknown node {node!r}; slim_ros has {', '.join(NODES)}")
+    if node not in NODES + (BASELINE_NODE,):
+        raise ValueError(f"unknown node {node!r}; slim_ros has {', '.join(NODES + (BASELINE_NODE,))}")
     command = [sys.executable, "-m", f"slim_ros.{node}", "--ros-args", "--params-file", str(params_file)]
     for name, value in (overrides or {}).items():
         command += ["-p", f"{name}:={ros_value(value)}"]

@@ -16,6 +16,7 @@ import fcntl
 import os
 import socket
 import struct
+import sys
 from pathlib import Path
 
 NETNS_RUN = Path(__file__).resolve().parents[2] / "scripts" / "netns-run"
@@ -67,3 +68,15 @@ def require_confinement(what: str = "this process") -> None:
             f"refusing to start ROS 2 in {what}: " + "; ".join(problems)
             + f". Run it under `{NETNS_RUN} CMD ...` (or set {ALLOW_NETWORK_ENV}=1 on a real ROS host)."
         )
+
+
+def reexec_confined(module: str = "slim_core.cli") -> None:
+    """Unless already confined, replace this process by ``python -m module <same args>`` under netns-run.
+
+    Commands that start a ROS graph (``slim ros run``, ``slim bench ros``) call this first, so
+    the user types the plain command and the rule still holds.
+    """
+    if is_confined() or os.environ.get(ALLOW_NETWORK_ENV) == "1":
+        return
+    print(f"(re-running inside a loopback-only network namespace: {NETNS_RUN})", file=sys.stderr, flush=True)
+    os.execv(str(NETNS_RUN), [str(NETNS_RUN), sys.executable, "-m", module, *sys.argv[1:]])

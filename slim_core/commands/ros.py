@@ -1,0 +1,76 @@
+"""``slim ros run``: the ROS 2 graph in one command where ``ros2 launch`` does not exist.
+
+Starts panda_sim, skill_executor and safety_monitor (and the recorder with ``--record``) as
+separate processes inside a loopback-only network namespace, with the installed params
+file; Ctrl-C stops them cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("ros", help="the ROS 2 skill runtime graph")
+    commands = parser.add_subparsers(dest="ros_command", metavar="COMMAND")
+    run_parser = commands.add_parser("run", help="start sim + skill executor + safety monitor (ros2 launch stand-in)")
+    run_parser.add_argument("--skill", type=float, nargs=6, metavar="Z", help="skill vector z to run (normalized); default: wait for /slim/skill")
+    run_parser.add_argument("--policy", default="", help="policy file (default: policies/slim/policy.pt, untrained if missing)")
+    run_parser.add_argument("--record", metavar="DIR", help="also record every graph topic to this new bag folder")
+    run_parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: until Ctrl-C)")
+    run_parser.add_argument("--real-time-factor", type=float, default=1.0, help="simulated / wall time; 0 = as fast as the graph answers")
+    run_parser.add_argument("--params", help="params YAML (default: slim_ros/config/slim_ros.yaml)")
+    run_parser.add_argument("--log-dir", default="runs/ros_logs", help="one log file per node (default runs/ros_logs)")
+    run_parser.set_defaults(run=run)
+    parser.set_defaults(run=lambda args: (parser.print_help(), 2)[1])
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import time
+    from pathlib import Path
+
+    from slim_core.runtime.graph import PARAMS_FILE, Graph
+    from slim_core.runtime.netns import reexec_confined
+
+    if args.duration < 0 or args.real_time_factor < 0:
+        print("slim ros run: --duration and --real-time-factor must be >= 0", file=sys.stderr)
+        return 2
+    if args.record and Path(args.record).exists():
+        print(f"slim ros run: {args.record} already exists; choose a new bag folder", file=sys.stderr)
+        return 2
+    reexec_confined()
+
+    log_dir = Path(args.log_dir)
+    stats_path = log_dir / "panda_sim_stats.json"
+    overrides = {
+        "panda_sim": {"real_time_factor": args.real_time_factor, "stats_path": str(stats_path)},
+        "skill_executor": {"policy_path": args.policy, **({"initial_skill": list(args.skill)} if args.skill else {})},
+    }
+    nodes = ("panda_sim", "skill_executor", "safety_monitor")
+    if args.record:
+        overrides["recorder"] = {"output_dir": args.record}
+        nodes += ("recorder",)
+    graph = Graph(log_dir, Path(args.params) if args.params else PARAMS_FILE, overrides)
+    try:
+        graph.start(nodes)
+        graph.wait_ready()
+        print(f"graph running: {', '.join(nodes)} (logs in {log_dir}/); Ctrl-C to stop", file=sys.stderr)
+        end = time.monotonic() + args.duration if args.duration else float("inf")
+        while time.monotonic() < end:
+            dead = [n for n, p in graph.processes.items() if p.poll() is not None]
+            if dead:
+                print(f"slim ros run: {dead[0]} exited:\n{graph.log(dead[0])[-2000:]}", file=sys.stderr)
+                return 1
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    except RuntimeError as error:
+        print(f"slim ros run: {error}", file=sys.stderr)
+        return 1
+    finally:
+        codes = graph.stop()
+    if stats_path.exists():
+        print(json.dumps(json.loads(stats_path.read_text())))
+    return 0 if all(code == 0 for code in codes.values()) else 1
