@@ -60,8 +60,8 @@ class MultiCriticPPO:
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate, foreach=True)
         # One Adam over disjoint networks: each parameter's step depends only on its own critic's loss.
         self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate, foreach=True)
-        skill_model = self.phi or self.discriminator
-        self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr) if skill_model else None
+        skill_model = self.phi if self.phi is not None else self.discriminator
+        self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr) if skill_model is not None else None
         self.lagrange_multiplier = torch.tensor(0.0)  # SASD only
 
     # --- acting -----------------------------------------------------------------------------------

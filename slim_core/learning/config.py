@@ -106,6 +106,8 @@ class TrainConfig:
         unknown = [f for f in self.skill_input if f not in OBS.names]
         if unknown:
             raise ValueError(f"unknown observation fields in skill_input: {unknown}")
+        if {"discovery", "diayn"} <= set(self.reward_terms):
+            raise ValueError("one skill reward per configuration: discovery (LSD) or diayn")
         if self.safety_lagrangian and "safety" not in self.critic_names:
             raise ValueError("safety_lagrangian needs a critic named 'safety'")
         batch = self.n_envs * self.rollout_steps

@@ -55,7 +55,7 @@ class Trainer:
         out_dir: str | Path,
         seed: int = 0,
         threads: int = 2,
-        world_config: WorldConfig = WorldConfig(),
+        world_config: WorldConfig | None = None,
         checkpoint_every: int = 50,
     ) -> None:
         torch.manual_seed(seed)
@@ -64,7 +64,7 @@ class Trainer:
         self.seed = seed
         self.out_dir = Path(out_dir)
         self.checkpoint_every = checkpoint_every
-        self.world = PandaWorld(world_config, n_envs=config.n_envs, seed=seed, n_threads=threads)
+        self.world = PandaWorld(world_config or WorldConfig(), n_envs=config.n_envs, seed=seed, n_threads=threads)
         self.algorithm = MultiCriticPPO(config)
         self.rng = np.random.default_rng(seed)
         self.schedule = SkillSchedule(config.n_envs, config.skill_segment_steps, self.rng, config.skill_kappa)
@@ -210,7 +210,7 @@ class Trainer:
         self.episode_reach[:] = 0.0
 
     @classmethod
-    def resume(cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig = WorldConfig(), checkpoint_every: int = 50) -> "Trainer":
+    def resume(cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig | None = None, checkpoint_every: int = 50) -> "Trainer":
         state = load_checkpoint(Path(run_dir) / "checkpoint.pt")
         trainer = cls(TrainConfig.from_json(state["config"]), run_dir, int(state["seed"]), threads, world_config, checkpoint_every)
         trainer.load_state_dict(state)
