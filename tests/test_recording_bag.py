@@ -264,3 +264,50 @@ def test_callers_may_mutate_their_own_message_dicts() -> None:
     second = cdr.encode("diagnostic_msgs/msg/DiagnosticArray", msg)
     decoded = TYPESTORE.deserialize_cdr(second, "diagnostic_msgs/msg/DiagnosticArray")
     assert first != second and decoded.status[0].message == "second, longer"
+
+
+def test_batch_encoders_equal_dict_encoders_row_for_row() -> None:
+    rng = np.random.default_rng(7)
+    n = 6
+    stamps = rng.integers(0, 10**12, n)
+    positions, quats = rng.normal(size=(n, 3)), rng.normal(size=(n, 4))
+    joints, rates = rng.normal(size=(n, 9)), rng.normal(size=(n, 9))
+    obs = rng.normal(size=(n, 42))
+    status = messages.safety_status((("joint_position", True), ("workspace", False)), True)
+    batches = {
+        "geometry_msgs/msg/PoseStamped": (cdr.batch_pose_stamped(stamps, positions, quats, "world"),
+                                          [messages.pose_stamped(s, p, q) for s, p, q in zip(stamps, positions, quats)]),
+        "sensor_msgs/msg/JointState": (cdr.batch_joint_state(stamps, JOINTS, joints, rates),
+                                       [messages.joint_state(s, JOINTS, j, r) for s, j, r in zip(stamps, joints, rates)]),
+        "std_msgs/msg/Float64MultiArray": (cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs),
+                                           [messages.observation(o) for o in obs]),
+        "rosgraph_msgs/msg/Clock": (cdr.batch_clock(stamps), [messages.clock(s) for s in stamps]),
+        "diagnostic_msgs/msg/DiagnosticArray": (
+            cdr.batch_diagnostic_array(stamps, status, "world"),
+            [messages.safety(s, {"joint_position": True, "workspace": False}, True) for s in stamps]),
+    }
+    for msgtype, (rows, dicts) in batches.items():
+        assert rows.shape[0] == n
+        for row, message in zip(rows, dicts):
+            assert bytes(row) == cdr.encode(msgtype, message), msgtype
+
+
+def test_world_recorder_bag_holds_exactly_what_listeners_saw(tmp_path: Path) -> None:
+    from slim_core.recording.record import WorldRecorder
+    from slim_core.world import PandaWorld
+
+    seen = []
+    world = PandaWorld(n_envs=1, seed=4)
+    rng = np.random.default_rng(4)
+    with BagWriter(tmp_path / "run", flush_period_s=0.0) as bag:  # 0 s: every step drains and flushes
+        recorder = WorldRecorder(bag, world, listeners=(lambda *m: seen.append(m),))
+        for step in range(12):
+            if step % 5 == 0:
+                recorder.record_skill(rng.normal(size=6))
+            action = rng.uniform(-1, 1, size=(1, 7))
+            recorder.record_step(action, world.step(action))
+    recorded = list(BagReader(tmp_path / "run").messages())
+    assert len(recorded) == len(seen) == 12 * 8 + 3
+    for message, (name, data, stamp) in zip(recorded, seen):  # same order, topics, stamps and bytes
+        assert (message.topic, message.stamp_ns) == (name, stamp)
+        assert message.data == cdr.encode(T.TOPICS[name].msgtype, data), name

@@ -4,8 +4,9 @@ Rollout: one world (``n_envs=1``, the demo's and the ROS sim's case) stepped und
 sequence of random actions. A pair is two short segments from the same reset state: the
 world stepped alone (baseline), then the same steps recorded on slim's topics through
 ``WorldRecorder`` into one long-lived bag (encode, chunk, compress, write: a recording's
-steady state). Short paired segments see the same machine load, so the median of the
-per-pair ratios is robust on a shared machine; opening and closing a bag is timed apart.
+steady state). Short paired segments see the same machine load and the order within a pair
+alternates, so the median of the per-pair ratios is robust on a shared machine; opening and
+closing a bag is timed apart.
 
 * ``overhead_ratio``: median over pairs of recorded segment time / baseline segment time
   (target <= 1.05).
@@ -31,7 +32,7 @@ def register(bench: argparse._SubParsersAction) -> None:
     parser = bench.add_parser("record", help="recording overhead on a world rollout, write and replay rates")
     add_common(parser)
     parser.add_argument("--steps", type=int, default=50, help="control steps per segment (default 50)")
-    parser.add_argument("--pairs", type=int, default=30, help="timed baseline/recorded pairs (default 30)")
+    parser.add_argument("--pairs", type=int, default=40, help="timed baseline/recorded pairs (default 40)")
     parser.set_defaults(run=lambda args: report(run(args.steps, args.pairs), args.json))
 
 
@@ -52,27 +53,25 @@ def run(steps: int, pairs: int) -> dict:
         recorder.record_skill(np.eye(6)[0])
         open_s = time.perf_counter() - began
         for k in range(pairs + 1):  # pair 0 warms both paths up and is not counted
-            world.reset(seed=k)
-            t0 = time.perf_counter()
-            for action in actions:
-                world.step(action)
-            plain = time.perf_counter() - t0
-
-            world.reset(seed=k)
-            spent = 0.0
-            t0 = time.perf_counter()
-            for action in actions:
-                result = world.step(action)
-                t1 = time.perf_counter()
-                recorder.record_step(action, result)
-                spent += time.perf_counter() - t1
-            recorded = time.perf_counter() - t0
+            # Alternate which half goes first (ABBA), so slow drifts of the machine cancel.
+            halves = ("plain", "recorded") if k % 2 else ("recorded", "plain")
+            times, spent = {}, 0.0
+            for half in halves:
+                world.reset(seed=k)
+                t0 = time.perf_counter()
+                for action in actions:
+                    result = world.step(action)
+                    if half == "recorded":
+                        t1 = time.perf_counter()
+                        recorder.record_step(action, result)
+                        spent += time.perf_counter() - t1
+                times[half] = time.perf_counter() - t0
             if k:
-                ratios.append(recorded / plain)
-                baseline.append(plain)
+                ratios.append(times["recorded"] / times["plain"])
+                baseline.append(times["plain"])
                 in_recorder += spent
             if k % 10 == 0:
-                print(f"pair {k}: baseline {plain * 1e3:.1f} ms, recorded {recorded * 1e3:.1f} ms", file=sys.stderr)
+                print(f"pair {k}: baseline {times['plain'] * 1e3:.1f} ms, recorded {times['recorded'] * 1e3:.1f} ms", file=sys.stderr)
         began = time.perf_counter()
         bag.close()
         close_s = time.perf_counter() - began

@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import time
 from collections import defaultdict
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Message, Schema
@@ -111,6 +112,7 @@ class BagWriter:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, _Channel] = {}
         self._last_flush = time.monotonic()
+        self._buffers: list[Callable[[], None]] = []
         self.closed = False
         self._write_metadata()  # an interrupted bag still has a (message-less) metadata.yaml
 
@@ -153,6 +155,21 @@ class BagWriter:
             channel = self._channels[name]
         self._add(channel, bytes(data), stamp_ns)
 
+    def write_batch(self, name: str, msgtype: str, stamps_ns: np.ndarray, payloads: np.ndarray) -> None:
+        """Write T already-encoded messages of one topic: ``payloads`` (T, size) uint8 rows of CDR
+        (``slim_core.recording.cdr.batch_*``), ``stamps_ns`` (T,)."""
+        if self.closed:
+            raise ValueError(f"{self.path}: bag is closed")
+        self.add_topic(name, msgtype)
+        channel = self._channels[name]
+        self._writer.add_messages(channel.id, channel.count, stamps_ns, payloads)
+        channel.count += len(payloads)
+
+    def add_buffer(self, drain: Callable[[], None]) -> None:
+        """Register a producer that buffers messages (``WorldRecorder``): ``flush`` and ``close``
+        call ``drain`` first, so what it holds is written too."""
+        self._buffers.append(drain)
+
     def _add(self, channel: _Channel, data: bytes, stamp_ns: int) -> None:
         if self.closed:
             raise ValueError(f"{self.path}: bag is closed")
@@ -164,6 +181,8 @@ class BagWriter:
 
     def flush(self) -> None:
         """Close the open chunk and hand it to the OS (call from a timer when messages are rare)."""
+        for drain in self._buffers:
+            drain()
         self._writer.flush_chunk()
         self._last_flush = time.monotonic()
 
@@ -174,6 +193,8 @@ class BagWriter:
     def close(self) -> None:
         if self.closed:
             return
+        for drain in self._buffers:
+            drain()
         self._writer.finish()
         self._stream.close()
         self.closed = True
@@ -255,6 +276,7 @@ class BagReader:
         self.topics: dict[str, str] = {}  # topic -> msgtype
         self._messages: list[BagMessage] = []
         self._read(allow_truncated)
+        self._sort()
 
     @staticmethod
     def _find_mcap(path: Path) -> Path:
@@ -306,6 +328,11 @@ class BagReader:
             raise
         except Exception as error:  # mcap, zstd and struct each raise their own types on garbage
             raise BagError(f"{where}: corrupt MCAP ({type(error).__name__}: {error})".splitlines()[0]) from None
+
+    def _sort(self) -> None:
+        # Batched writers group a chunk's messages by topic; stable order by time restores the
+        # recorded sequence (messages of one stamp keep their file order).
+        self._messages.sort(key=lambda m: m.stamp_ns)
 
     def _channel(self, record: Channel, schemas: dict[int, Schema]) -> tuple[str, str]:
         schema = schemas.get(record.schema_id)

@@ -248,3 +248,122 @@ def encode(msgtype: str, msg: Mapping[str, Any]) -> bytes:
     writer = CdrWriter()
     encoder(msg, writer)
     return bytes(writer)
+
+
+# --- batches: many messages of one fixed-size layout at once -------------------------------
+#
+# A world recorder writes the same few message types every control step, and with a fixed
+# frame id, joint names and field table each message has the same size and the same constant
+# bytes; only numbers change. ``RowLayout`` describes such a message (constants and typed
+# fields at CDR-aligned offsets) and encodes T messages with a handful of numpy assignments.
+# Tests check every batch encoder byte for byte against the dict encoders above.
+
+
+class RowLayout:
+    """One fixed-size CDR message: constant byte runs and numeric fields, in order."""
+
+    def __init__(self) -> None:
+        self.size = len(_HEADER)
+        self.constants: list[tuple[int, bytes]] = [(0, _HEADER)]
+        self.names: list[str] = []
+        self.formats: list[Any] = []
+        self.offsets: list[int] = []
+
+    def align(self, size: int) -> RowLayout:
+        self.size += -(self.size - 4) % size
+        return self
+
+    def const(self, data: bytes) -> RowLayout:
+        self.constants.append((self.size, data))
+        self.size += len(data)
+        return self
+
+    def field(self, name: str, dtype: str, count: int = 1) -> RowLayout:
+        item = np.dtype(dtype)
+        self.align(item.itemsize)
+        self.names.append(name)
+        self.formats.append((item, (count,)) if count > 1 else item)
+        self.offsets.append(self.size)
+        self.size += item.itemsize * count
+        return self
+
+    def stamp(self) -> RowLayout:
+        return self.field("sec", "<i4").field("nanosec", "<u4")
+
+    def header(self, frame_id: str) -> RowLayout:
+        return self.stamp().const(_string_bytes(frame_id))
+
+    def f64_sequence(self, name: str, count: int) -> RowLayout:
+        return self.align(4).const(_U32.pack(count)).field(name, "<f8", count)
+
+    def encode(self, n: int, **values: np.ndarray) -> np.ndarray:
+        """(n, size) uint8: n messages with the given field values (arrays of length n)."""
+        rows = np.zeros((n, self.size), dtype=np.uint8)
+        for offset, data in self.constants:
+            rows[:, offset : offset + len(data)] = np.frombuffer(data, dtype=np.uint8)
+        view = rows.view(np.dtype({"names": self.names, "formats": self.formats, "offsets": self.offsets,
+                                   "itemsize": self.size}))[:, 0]
+        for name, value in values.items():
+            view[name] = value
+        return rows
+
+
+def _stamps(stamps_ns: np.ndarray) -> dict[str, np.ndarray]:
+    sec, nanosec = np.divmod(np.asarray(stamps_ns, dtype=np.int64), 1_000_000_000)
+    return {"sec": sec, "nanosec": nanosec}
+
+
+@lru_cache(maxsize=64)
+def _pose_stamped_layout(frame_id: str) -> RowLayout:
+    return RowLayout().header(frame_id).field("pose", "<f8", 7)
+
+
+def batch_pose_stamped(stamps_ns: np.ndarray, positions: np.ndarray, quats_wxyz: np.ndarray, frame_id: str) -> np.ndarray:
+    """PoseStamped messages (T, size) from positions (T, 3) and (w, x, y, z) quaternions (T, 4)."""
+    quats_wxyz = np.asarray(quats_wxyz)
+    pose = np.concatenate([positions, quats_wxyz[:, 1:], quats_wxyz[:, :1]], axis=1)  # ROS order x, y, z, w
+    return _pose_stamped_layout(frame_id).encode(len(pose), pose=pose, **_stamps(stamps_ns))
+
+
+@lru_cache(maxsize=16)
+def _clock_layout() -> RowLayout:
+    return RowLayout().stamp()
+
+
+def batch_clock(stamps_ns: np.ndarray) -> np.ndarray:
+    return _clock_layout().encode(len(stamps_ns), **_stamps(stamps_ns))
+
+
+@lru_cache(maxsize=64)
+def _joint_state_layout(names: tuple[str, ...]) -> RowLayout:
+    n = len(names)
+    return (RowLayout().header("").align(4).const(_strings_bytes(names))
+            .f64_sequence("position", n).f64_sequence("velocity", n).align(4).const(_U32.pack(0)))
+
+
+def batch_joint_state(stamps_ns: np.ndarray, names: tuple[str, ...], positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
+    """JointState messages (T, size), no efforts, frame id ''."""
+    return _joint_state_layout(tuple(names)).encode(len(positions), position=positions, velocity=velocities,
+                                                    **_stamps(stamps_ns))
+
+
+def batch_float64_array(layout: Mapping[str, Any], values: np.ndarray) -> np.ndarray:
+    """Float64MultiArray messages (T, size) sharing ``layout`` (a frozen messages.py layout)."""
+    rows = _array_layout(id(layout), _block(layout, encode_layout), values.shape[1])
+    return rows.encode(len(values), data=values)
+
+
+@lru_cache(maxsize=64)
+def _array_layout(_layout_id: int, layout_bytes: bytes, count: int) -> RowLayout:
+    # keyed on the frozen layout's id (held alive by the registry) and its bytes
+    return RowLayout().const(layout_bytes).f64_sequence("data", count)
+
+
+@lru_cache(maxsize=256)
+def _diagnostic_layout(frame_id: str, _status_id: int, status_bytes: bytes) -> RowLayout:
+    return RowLayout().header(frame_id).align(4).const(_U32.pack(1)).align(4).const(status_bytes)
+
+
+def batch_diagnostic_array(stamps_ns: np.ndarray, status: Mapping[str, Any], frame_id: str) -> np.ndarray:
+    """DiagnosticArray messages (T, size) with one shared status (a frozen messages.py status)."""
+    return _diagnostic_layout(frame_id, id(status), _block(status, encode_status)).encode(len(stamps_ns), **_stamps(stamps_ns))

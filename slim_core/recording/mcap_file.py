@@ -76,6 +76,27 @@ class McapFileWriter:
         if log_time > self._chunk_end:
             self._chunk_end = log_time
 
+    def add_messages(self, channel_id: int, first_sequence: int, log_times: np.ndarray, payloads: np.ndarray) -> None:
+        """Many messages of one channel at once: ``payloads`` (T, size) uint8, ``log_times`` (T,)."""
+        n, size = payloads.shape
+        if n == 0:
+            return
+        records = np.zeros(n, dtype=np.dtype({
+            "names": ["opcode", "length", "channel", "sequence", "log_time", "publish_time", "data"],
+            "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8", (np.uint8, (size,))],
+            "offsets": [0, 1, 9, 11, 15, 23, 31], "itemsize": 31 + size,
+        }))
+        log_times = np.asarray(log_times, dtype=np.uint64)
+        records["opcode"], records["length"], records["channel"] = Opcode.MESSAGE, _MESSAGE_FIXED + size, channel_id
+        records["sequence"] = np.arange(first_sequence, first_sequence + n)
+        records["log_time"] = records["publish_time"] = log_times
+        records["data"] = payloads
+        offsets = len(self.chunk) + np.arange(n) * (31 + size)
+        self._index[channel_id].extend(zip(log_times.tolist(), offsets.tolist()))
+        self.chunk += records.tobytes()
+        self._chunk_start = min(self._chunk_start, int(log_times.min()))
+        self._chunk_end = max(self._chunk_end, int(log_times.max()))
+
     def time_range(self) -> tuple[int, int]:
         """(first, last) log time of all messages added so far; (0, 0) before any."""
         first, last = min(self.start_time, self._chunk_start), max(self.end_time, self._chunk_end)

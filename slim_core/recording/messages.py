@@ -92,14 +92,14 @@ def float64_array(values: np.ndarray, fields: Sequence[tuple[str, int]]) -> Msg:
     the dims are a table of contents, not nested array dimensions.
     """
     values = np.asarray(values, dtype=np.float64).reshape(-1)
-    layout = _layout(tuple(fields))
+    layout = array_layout(tuple(fields))
     if layout["size"] != len(values):
         raise ValueError(f"fields {list(fields)} cover {layout['size']} values, got {len(values)}")
     return {"layout": layout["layout"], "data": values}
 
 
 @cache
-def _layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
+def array_layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
     """One shared, read-only layout dict per field table, its CDR bytes encoded once."""
     dims = [{"label": label, "size": size, "stride": size} for label, size in fields]
     layout = cdr.freeze({"dim": dims, "data_offset": 0}, cdr.encode_layout)
@@ -127,11 +127,11 @@ def rewards(components: Mapping[str, float]) -> Msg:
 def safety(stamp_ns: int, constraints: Mapping[str, bool], unsafe: bool) -> Msg:
     """DiagnosticArray with one status: level ERROR when I(s)=1, one key per constraint."""
     flags = tuple((name, bool(value)) for name, value in constraints.items())
-    return {"header": header(stamp_ns), "status": [_safety_status(flags, bool(unsafe))]}
+    return {"header": header(stamp_ns), "status": [safety_status(flags, bool(unsafe))]}
 
 
 @cache
-def _safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
+def safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
     """One shared, read-only status dict per combination, its CDR bytes encoded once."""
     fired = [name for name, value in flags if value]
     values = [{"key": UNSAFE_KEY, "value": str(unsafe).lower()}]
