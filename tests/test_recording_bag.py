@@ -194,10 +194,11 @@ def test_truncated_and_corrupt_files_give_one_line_errors(tmp_path: Path) -> Non
     data = (tmp_path / "good" / "good_0.mcap").read_bytes()
 
     truncated = tmp_path / "truncated.mcap"
-    truncated.write_bytes(data[: len(data) // 2])
-    with pytest.raises(BagError) as error:
-        BagReader(truncated)
-    assert str(truncated) in str(error.value) and "truncated" in str(error.value) and "\n" not in str(error.value)
+    for cut in (9, 40, len(data) // 3, len(data) // 2, len(data) - 10):  # inside header, chunks, summary
+        truncated.write_bytes(data[:cut])
+        with pytest.raises(BagError) as error:
+            BagReader(truncated)
+        assert str(truncated) in str(error.value) and "truncated" in str(error.value) and "\n" not in str(error.value), cut
 
     corrupt = tmp_path / "corrupt.mcap"
     with (tmp_path / "good" / "good_0.mcap").open("rb") as stream:
@@ -210,7 +211,7 @@ def test_truncated_and_corrupt_files_give_one_line_errors(tmp_path: Path) -> Non
 
     not_mcap = tmp_path / "notes.mcap"
     not_mcap.write_text("hello")
-    with pytest.raises(BagError, match="notes.mcap: corrupt MCAP"):
+    with pytest.raises(BagError, match="notes.mcap: not an MCAP file"):
         BagReader(not_mcap)
     with pytest.raises(BagError, match="no such bag"):
         BagReader(tmp_path / "missing")

@@ -29,7 +29,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 
 from slim_core.recording import cdr
-from slim_core.recording.mcap_file import McapFileWriter
+from slim_core.recording.mcap_file import MAGIC, McapFileWriter
 from slim_core.recording.schemas import SchemaError, check_schema, schema_text
 from slim_core.recording.topics import MSGTYPES, TOPICS, Qos, topic
 
@@ -306,8 +306,12 @@ class BagReader:
         schemas: dict[int, Schema] = {}
         channels: dict[int, tuple[str, str]] = {}
         where = self.mcap_path
-        try:
-            with self.mcap_path.open("rb") as stream:
+        size = where.stat().st_size
+        with where.open("rb") as stream:
+            if stream.read(8) != MAGIC:
+                raise BagError(f"{where}: not an MCAP file (it does not start with the MCAP magic bytes)")
+            stream.seek(0)
+            try:
                 reader = StreamReader(stream, validate_crcs=True, record_size_limit=1 << 30)
                 for record in reader.records:
                     if isinstance(record, Schema):
@@ -317,17 +321,19 @@ class BagReader:
                     elif isinstance(record, Message):
                         name, msgtype = channels[record.channel_id]
                         self._messages.append(BagMessage(name, record.log_time, msgtype, record.data))
-        except EndOfFile:
-            if not allow_truncated:
-                raise BagError(
-                    f"{where}: truncated after {len(self._messages)} messages (recording interrupted?); "
-                    "pass --allow-truncated to read its complete chunks"
-                ) from None
-            self.truncated = True
-        except BagError:
-            raise
-        except Exception as error:  # mcap, zstd and struct each raise their own types on garbage
-            raise BagError(f"{where}: corrupt MCAP ({type(error).__name__}: {error})".splitlines()[0]) from None
+            except BagError:
+                raise
+            except Exception as error:  # mcap, zstd and struct each raise their own types
+                # A record cut off by the end of the file is truncation (an interrupted
+                # recording); anything failing before the end is corruption.
+                if not (isinstance(error, EndOfFile) or stream.tell() >= size):
+                    raise BagError(f"{where}: corrupt MCAP ({type(error).__name__}: {error})".splitlines()[0]) from None
+                if not allow_truncated:
+                    raise BagError(
+                        f"{where}: truncated after {len(self._messages)} messages (recording interrupted?); "
+                        "pass --allow-truncated to read its complete chunks"
+                    ) from None
+                self.truncated = True
 
     def _sort(self) -> None:
         # Batched writers group a chunk's messages by topic; stable order by time restores the
