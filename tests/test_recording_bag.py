@@ -312,3 +312,51 @@ def test_world_recorder_bag_holds_exactly_what_listeners_saw(tmp_path: Path) -> 
     for message, (name, data, stamp) in zip(recorded, seen):  # same order, topics, stamps and bytes
         assert (message.topic, message.stamp_ns) == (name, stamp)
         assert message.data == cdr.encode(T.TOPICS[name].msgtype, data), name
+
+
+def test_rerun_opens_the_bag_itself(tmp_path: Path) -> None:
+    import rerun as rr
+
+    write_sample_bag(tmp_path / "run", steps=20)
+    reader = rr.chunk.McapReader(tmp_path / "run" / "run_0.mcap")
+    info = reader.info()
+    assert info.profile == "ros2"
+    assert {c.topic: c.message_count for c in info.channels} == dict.fromkeys(T.TOPICS, 20)
+    entities = {chunk.entity_path for chunk in reader.stream()}
+    # Rerun's ros2msg decoder turns JointState into per-field series and keeps the other topics.
+    assert {"/joint_states/position", "/joint_states/velocity", "/slim/ee_pose", "/slim/safety"} <= entities
+
+
+CRASH_RECORDER = """
+import sys, time
+import numpy as np
+from slim_core.recording.bag import BagWriter
+from slim_core.recording.record import WorldRecorder
+from slim_core.world import PandaWorld
+world = PandaWorld(n_envs=1, seed=0)
+recorder = WorldRecorder(BagWriter(sys.argv[1], flush_period_s=0.5), world)
+rng = np.random.default_rng(0)
+while True:  # a world rollout recorded until killed; report progress against the wall clock
+    action = rng.uniform(-1, 1, size=(1, 7))
+    recorder.record_step(action, world.step(action))
+    if recorder.steps % 10 == 0:
+        print(recorder.steps, time.time(), flush=True)
+"""
+
+
+def test_sigkill_of_a_recorded_world_rollout_loses_under_a_second(tmp_path: Path) -> None:
+    bag_path = tmp_path / "crash"
+    process = subprocess.Popen([sys.executable, "-c", CRASH_RECORDER, str(bag_path)], stdout=subprocess.PIPE, text=True)
+    progress = []
+    try:
+        while not progress or progress[-1][1] - progress[0][1] < 2.5:  # ~2.5 s of recording
+            steps, wall = process.stdout.readline().split()
+            progress.append((int(steps), float(wall)))
+    finally:
+        killed_at = time.time()
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)
+    recorded = BagReader(bag_path, allow_truncated=True).counts()[T.OBJECT_POSE]
+    # Every step reached at least one second before the kill is on disk.
+    reached = max(steps for steps, wall in progress if wall <= killed_at - 1.0)
+    assert reached <= recorded <= progress[-1][0] + 10, (reached, recorded, progress[-1])

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun as rr
+from rosbags.rosbag2 import Reader
 
 from slim_core import metrics
 from slim_core.cli import main
@@ -126,6 +127,8 @@ def test_demo_records_bag_rrd_png_and_metrics_that_analyze_reproduces(tmp_path: 
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["metrics"]["steps"] == 30 and saved["metrics"]["skills"] == 2
     assert analyze_bag(BagReader(out / "bag")) == saved["metrics"]
+    with Reader(out / "bag") as reader:  # rosbags reads the batched recorder's bag as a rosbag2 folder
+        assert reader.message_count == 30 * 8 + 2  # 8 topics a step, 2 skill messages
     assert (out / "trajectories.png").stat().st_size > 10_000
     entities = set(rr.chunk.RrdReader(out / "run.rrd").store().schema().entity_paths())
     assert {"/world/trajectories/cube/skill1", "/world/panda/panda_hand", "/events"} <= entities
@@ -197,3 +200,21 @@ def test_interrupted_recording_is_refused_unless_allowed(waypoint_run, tmp_path:
     assert "--allow-truncated" in capsys.readouterr().err
     assert main(["replay", str(cut), "--rrd", str(tmp_path / "cut.rrd"), "--allow-truncated"]) == 0
     assert "interrupted recording" in capsys.readouterr().out
+
+
+def test_live_view_logs_the_run_as_it_happens(tmp_path: Path) -> None:
+    world = PandaWorld(n_envs=1, seed=3)
+    rec = rerun_view.open_recording(tmp_path / "live.rrd")  # a file sink stands in for a viewer
+    live = rerun_view.LiveView(rec, world.model)
+    with BagWriter(tmp_path / "bag") as bag:
+        recorder = WorldRecorder(bag, world, listeners=(live.on_message,))
+        recorder.record_skill(np.eye(6)[2])
+        for _ in range(12):
+            action = np.zeros((1, 7))
+            recorder.record_step(action, world.step(action))
+    live.close()
+    rerun_view.finish_recording(rec)
+    entities = set(rr.chunk.RrdReader(tmp_path / "live.rrd").store().schema().entity_paths())
+    assert {"/world/panda/panda_link3", "/world/cubes/cube0", "/world/trajectories/ee/skill0", "/rewards/reach",
+            "/safety/unsafe", "/skill/z"} <= entities
+    assert rrd_events(tmp_path / "live.rrd")[0] == "skill 0: z = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]"
