@@ -1,10 +1,11 @@
 """rosbag2-compatible bags: a folder with ``metadata.yaml`` and one cdr-encoded ``.mcap`` file.
 
-``BagWriter`` is the one recorder of slim: plain-Python rollouts hand it message dicts
-(``write``), the ROS recorder node hands it the raw CDR bytes rclpy received (``write_raw``).
-Messages are grouped in zstd-compressed MCAP chunks; a chunk is closed and handed to the OS
-whenever ``flush_period_s`` has passed since the last one, so killing the recording process
-(even with SIGKILL) loses at most that much data. A bag whose process died has no MCAP summary
+``BagWriter`` is the one recorder of slim: plain-Python code hands it message dicts
+(``write``) or batches of encoded rows (``write_batch``, the world recorder), the ROS recorder
+node the raw CDR bytes rclpy received (``write_raw``). Messages are grouped in zstd-compressed
+MCAP chunks; a chunk is closed and handed to the OS at the first write after
+``flush_period_s`` has passed since the last one (a ROS node also calls ``flush`` from a
+timer), so killing the recording process, even with SIGKILL, loses at most that much data. A bag whose process died has no MCAP summary
 or footer; ``BagReader(..., allow_truncated=True)`` reads its complete chunks.
 
 ``BagReader`` reads a bag folder or a bare ``.mcap`` file, checks every schema it holds against

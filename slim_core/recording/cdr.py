@@ -1,10 +1,15 @@
 """Fast CDR (little-endian XCDR1, the encoding of ROS 2 bags) for the message types slim records.
 
 Generic serializers build a message object per message and walk its definition, which costs
-15-50 us a message in Python; these hand-written encoders take the plain dicts of
-``slim_core.recording.messages`` and cost a few microseconds, which keeps recording within a
-few percent of a world rollout. Tests check every encoder byte for byte against rosbags'
-serializer and decode the result with mcap_ros2.
+15-50 us a message in Python. Two kinds of encoders here:
+
+* ``encode(msgtype, dict)``: hand-written encoders of the plain dicts of
+  ``slim_core.recording.messages``, a few microseconds a message;
+* ``batch_*``: T messages of one fixed layout at once with numpy (about 0.1 us a message),
+  used by the world recorder, which writes the same types every control step.
+
+Tests check the dict encoders byte for byte against rosbags' serializer and the batch encoders
+against the dict encoders; mcap_ros2 and Rerun decode the bags.
 
 CDR rules used here: a 4-byte encapsulation header (``00 01 00 00``: CDR, little endian), then
 fields in order, each primitive aligned to its own size counted from the end of the header;
@@ -25,7 +30,6 @@ _HEADER = b"\x00\x01\x00\x00"
 _U32 = struct.Struct("<I")
 _TIME = struct.Struct("<iI")
 _F64X3 = struct.Struct("<3d")
-_F64X4 = struct.Struct("<4d")
 _F64X7 = struct.Struct("<7d")
 
 
@@ -68,13 +72,6 @@ class CdrWriter:
         self.u32(len(texts))
         for text in texts:
             self.string(text)
-
-    def f64_sequence(self, values: np.ndarray) -> None:
-        values = np.ascontiguousarray(values, dtype="<f8").reshape(-1)
-        self.u32(len(values))
-        if len(values):
-            self.align(8)
-            self.buf += values.tobytes()
 
     def packed_f64(self, packer: struct.Struct, *values: float) -> None:
         self.align(8)
