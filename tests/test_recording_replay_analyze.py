@@ -14,7 +14,7 @@ from rosbags.rosbag2 import Reader
 from slim_core import metrics
 from slim_core.cli import main
 from slim_core.layout import OBS
-from slim_core.recording import rerun_view
+from slim_core.recording import messages, rerun_view
 from slim_core.recording import topics as T
 from slim_core.recording.analyze import RunArrays, analyze_bag, run_metrics
 from slim_core.recording.bag import BagReader, BagWriter
@@ -218,3 +218,21 @@ def test_live_view_logs_the_run_as_it_happens(tmp_path: Path) -> None:
     assert {"/world/panda/panda_link3", "/world/cubes/cube0", "/world/trajectories/ee/skill0", "/rewards/reach",
             "/safety/unsafe", "/skill/z"} <= entities
     assert rrd_events(tmp_path / "live.rrd")[0] == "skill 0: z = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]"
+
+
+def test_ros_style_bag_pairs_each_pose_with_the_latest_safety_verdict(tmp_path: Path) -> None:
+    # Arrival-stamped topics (a ROS recording): poses at 10, 20, 30, 40 ms, verdicts at 15 ms
+    # (unsafe: workspace) and 35 ms (safe). The pose at 10 ms predates every verdict and is left
+    # out; 20 and 30 ms take the 15 ms verdict, 40 ms the 35 ms one: unsafe = [1, 1, 0].
+    ms = 1_000_000
+    with BagWriter(tmp_path / "ros") as bag:
+        for k, x in enumerate((0.30, 0.32, 0.47, 0.56)):  # x cells of 10 cm from 0.25 m: 0, 0, 2, 3
+            stamp = (k + 1) * 10 * ms
+            bag.write(T.OBJECT_POSE, messages.pose_stamped(stamp, [x, 0.0, 0.025], [1, 0, 0, 0]), stamp)
+        bag.write(T.SAFETY, messages.safety(15 * ms, {"workspace": True, "joint_velocity": False}, True), 15 * ms)
+        bag.write(T.SAFETY, messages.safety(35 * ms, {"workspace": False, "joint_velocity": False}, False), 35 * ms)
+    result = analyze_bag(BagReader(tmp_path / "ros"))
+    assert result["steps"] == 3
+    assert result["safety_ratio"] == pytest.approx(1 / 3)
+    assert result["constraint_rate/workspace"] == pytest.approx(2 / 3)
+    assert result["coverage"] == 3  # x 0.32, 0.47, 0.56 lie in three different cells

@@ -48,18 +48,27 @@ def run_metrics(run: RunArrays) -> dict[str, float]:
 
 
 def arrays_from_bag(bag: BagReader) -> RunArrays:
-    """The per-step arrays of a recorded run, from its topics."""
+    """The per-step arrays of a recorded run, from its topics.
+
+    A step is a message on /slim/object_pose; its safety is the latest /slim/safety message at
+    or before its stamp. Plain-Python recordings stamp both with the step's sim time (one each
+    per step, so this pairs them exactly); ROS recordings stamp by arrival, and poses that
+    arrived before the first safety verdict are left out.
+    """
     bag.require([T.OBJECT_POSE, T.SAFETY])
     poses = bag.decoded(T.OBJECT_POSE)
     safety = bag.decoded(T.SAFETY)
-    if len(poses) != len(safety):
-        raise BagError(f"{bag.mcap_path}: {len(poses)} messages on {T.OBJECT_POSE} but {len(safety)} on {T.SAFETY}; expected one each per step")
-    stamps = np.array([stamp for stamp, _ in poses], dtype=np.int64)
-    positions = np.array([messages.pose_to_array(msg.pose)[:3] for _, msg in poses])
-    flags = [messages.safety_from_diagnostics(msg) for _, msg in safety]
+    pose_stamps = np.array([stamp for stamp, _ in poses], dtype=np.int64)
+    safety_stamps = np.array([stamp for stamp, _ in safety], dtype=np.int64)
+    verdict = np.searchsorted(safety_stamps, pose_stamps, side="right") - 1
+    steps = np.flatnonzero(verdict >= 0)
+    if not len(steps):
+        raise BagError(f"{bag.mcap_path}: no {T.OBJECT_POSE} message at or after the first {T.SAFETY} message")
+    stamps = pose_stamps[steps]
+    positions = np.array([messages.pose_to_array(poses[i][1].pose)[:3] for i in steps])
+    flags = [messages.safety_from_diagnostics(safety[verdict[i]][1]) for i in steps]
     unsafe = np.array([u for u, _ in flags], dtype=bool)
-    names = list(flags[0][1]) if flags else []
-    constraints = {name: np.array([c[name] for _, c in flags], dtype=bool) for name in names}
+    constraints = {name: np.array([c[name] for _, c in flags], dtype=bool) for name in flags[0][1]}
     run = RunArrays(positions, unsafe, constraints, n_skills=bag.counts().get(T.SKILL, 0))
 
     if bag.counts().get(T.WAYPOINTS):
