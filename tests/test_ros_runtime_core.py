@@ -234,3 +234,10 @@ def test_every_graph_topic_has_one_publisher_side_and_is_in_the_table():
     table = graph_table()
     for link in GRAPH:
         assert f"`{link.topic.name}`" in table and link.publishers and link.subscribers
+
+
+def test_readme_topic_table_is_the_graph_table():
+    from slim_core.runtime.graph import REPO_ROOT
+
+    readme = (REPO_ROOT / "README.md").read_text()
+    assert graph_table() in readme, "README's ROS 2 runtime table is stale: paste slim_core.runtime.topics.graph_table()"

@@ -1,16 +1,18 @@
 """``slim bench ros``: the ROS 2 graph's control rate, latency and unthrottled speed.
 
-Three graph runs as separate processes, inside a loopback-only namespace (the command
+Four graph runs as separate processes, inside a loopback-only namespace (the command
 re-execs itself under ``scripts/netns-run`` when needed):
 
-1. real time (20 Hz): panda_sim + skill_executor + safety_monitor. The simulator measures
-   the rate of fresh commands and the latency from publishing an observation to receiving
-   the command that answers it (through executor and monitor).
-2. baseline, same pacing: panda_sim + hold_responder, which answers each observation at once
-   with no policy and no safety check: one round trip, the floor of (1)'s latency.
-3. unthrottled (lockstep, ``real_time_factor`` 0): the graph of (1) stepping as fast as it
-   answers: ``sim_realtime_factor`` = simulated / wall time, against the bare world stepped
-   in this process with no ROS (``bare_world_realtime_factor``).
+1. real time (20 Hz): panda_sim + skill_executor + safety_monitor, the control-loop nodes
+   under SCHED_FIFO (``--realtime-priority``, as robot control stacks run). The simulator
+   measures the rate of fresh commands and the latency from publishing an observation to
+   receiving the command that answers it (through executor and monitor).
+2. baseline, same pacing and priority: panda_sim + hold_responder, which answers each
+   observation at once with no policy and no safety check: one round trip, the floor of (1).
+3. the graph of (1) at normal scheduling priority (``*_normal_priority``): what the priority buys.
+4. unthrottled (lockstep, ``real_time_factor`` 0, normal priority: a busy loop must not hold a
+   shared core at real-time priority): ``sim_realtime_factor`` = simulated / wall time,
+   against the bare world stepped in this process with no ROS (``bare_world_realtime_factor``).
 
 Each run's measurement window opens (SIGUSR1 to panda_sim) after a warm-up once every node
 is up, so start-up and discovery do not count. Latencies are percentiles over the window.
@@ -39,15 +41,18 @@ def register(bench: argparse._SubParsersAction) -> None:
     parser.add_argument("--seconds", type=float, default=15.0, help="measured seconds per real-time run (default 15)")
     parser.add_argument("--unthrottled-seconds", type=float, default=8.0, help="measured seconds of the lockstep run (default 8)")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds after start-up before measuring (default 2)")
-    parser.set_defaults(run=lambda args: report(run(args.seconds, args.unthrottled_seconds, args.warmup), args.json))
+    parser.add_argument("--realtime-priority", type=int, default=10,
+                        help="SCHED_FIFO priority of the control-loop nodes in runs 1-2 (default 10; 0 = normal)")
+    parser.set_defaults(run=lambda args: report(
+        run(args.seconds, args.unthrottled_seconds, args.warmup, args.realtime_priority), args.json))
 
 
-def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: float, warmup: float) -> dict:
+def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: float, warmup: float, priority: int = 0) -> dict:
     from slim_core.runtime.graph import Graph
 
     stats = log_dir / "stats.json"
     overrides = {**overrides, "panda_sim": {**overrides.get("panda_sim", {}), "stats_path": str(stats)}}
-    with Graph(log_dir, overrides=overrides) as graph:
+    with Graph(log_dir, overrides=overrides, realtime_priority=priority) as graph:
         graph.start(nodes)
         graph.wait_ready()
         time.sleep(warmup)  # discovery, first callbacks, torch warm-up
@@ -74,7 +79,7 @@ def _bare_world_realtime_factor(steps: int = 200) -> float:
     return steps * world.config.control_dt / (time.perf_counter() - began)
 
 
-def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float = 2.0) -> dict:
+def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float = 2.0, priority: int = 10) -> dict:
     from slim_core.runtime.netns import reexec_confined, require_confinement
 
     if seconds <= 0 or unthrottled_seconds <= 0 or warmup < 0:
@@ -86,11 +91,13 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     skill = {"skill_executor": {"initial_skill": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]}}
     graph_nodes = ("panda_sim", "skill_executor", "safety_monitor")
 
-    print(f"[1/3] real-time graph, {seconds:g} s ...", file=sys.stderr, flush=True)
-    realtime = _measure(root / "realtime", graph_nodes, skill, seconds, warmup)
-    print(f"[2/3] baseline (hold_responder), {seconds:g} s ...", file=sys.stderr, flush=True)
-    baseline = _measure(root / "baseline", ("panda_sim", "hold_responder"), {}, seconds, warmup)
-    print(f"[3/3] unthrottled graph, {unthrottled_seconds:g} s ...", file=sys.stderr, flush=True)
+    print(f"[1/4] real-time graph, priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
+    realtime = _measure(root / "realtime", graph_nodes, skill, seconds, warmup, priority)
+    print(f"[2/4] baseline (hold_responder), priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
+    baseline = _measure(root / "baseline", ("panda_sim", "hold_responder"), {}, seconds, warmup, priority)
+    print(f"[3/4] real-time graph, normal priority, {seconds:g} s ...", file=sys.stderr, flush=True)
+    normal = _measure(root / "normal_priority", graph_nodes, skill, seconds, warmup)
+    print(f"[4/4] unthrottled graph, {unthrottled_seconds:g} s ...", file=sys.stderr, flush=True)
     lockstep = _measure(root / "unthrottled", graph_nodes, {**skill, "panda_sim": {"real_time_factor": 0.0}},
                         unthrottled_seconds, warmup)
     bare = _bare_world_realtime_factor()
@@ -110,6 +117,9 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "baseline_latency_ms_p50": baseline["obs_to_cmd_latency_ms_p50"],
         "baseline_latency_ms_p90": baseline["obs_to_cmd_latency_ms_p90"],
         "latency_p50_ratio_vs_baseline": realtime["obs_to_cmd_latency_ms_p50"] / baseline["obs_to_cmd_latency_ms_p50"],
+        "control_rate_hz_normal_priority": normal["control_rate_hz"],
+        "obs_to_cmd_latency_ms_p50_normal_priority": normal["obs_to_cmd_latency_ms_p50"],
+        "obs_to_cmd_latency_ms_p90_normal_priority": normal["obs_to_cmd_latency_ms_p90"],
         "sim_realtime_factor": lockstep["sim_realtime_factor"],
         "unthrottled_control_rate_hz": lockstep["control_rate_hz"],
         "unthrottled_latency_ms_p50": lockstep["obs_to_cmd_latency_ms_p50"],
@@ -117,6 +127,7 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "sim_realtime_factor_ratio_vs_bare": lockstep["sim_realtime_factor"] / bare,
         "rate_target_met": abs(rate - requested) <= TARGET_RATE_TOLERANCE * requested,
         "latency_target_met": realtime["obs_to_cmd_latency_ms_p90"] < TARGET_LATENCY_P90_MS,
+        "realtime_priority": priority,
         "executor": "rclpy SingleThreadedExecutor, one process per node",
         "cpus": os.cpu_count(),
         "seconds": seconds,

@@ -20,6 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run_parser.add_argument("--record", metavar="DIR", help="also record every graph topic to this new bag folder")
     run_parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: until Ctrl-C)")
     run_parser.add_argument("--real-time-factor", type=float, default=1.0, help="simulated / wall time; 0 = as fast as the graph answers")
+    run_parser.add_argument("--realtime-priority", type=int, default=0,
+                            help="run sim, executor and monitor under SCHED_FIFO at this priority (needs root; e.g. 10)")
     run_parser.add_argument("--params", help="params YAML (default: slim_ros/config/slim_ros.yaml)")
     run_parser.add_argument("--log-dir", default="runs/ros_logs", help="one log file per node (default runs/ros_logs)")
     run_parser.set_defaults(run=run)
@@ -34,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
     from slim_core.runtime.graph import PARAMS_FILE, Graph
     from slim_core.runtime.netns import reexec_confined
 
-    if args.duration < 0 or args.real_time_factor < 0:
-        print("slim ros run: --duration and --real-time-factor must be >= 0", file=sys.stderr)
+    if args.duration < 0 or args.real_time_factor < 0 or not 0 <= args.realtime_priority <= 99:
+        print("slim ros run: --duration and --real-time-factor must be >= 0, --realtime-priority in 0..99", file=sys.stderr)
         return 2
     if args.record and Path(args.record).exists():
         print(f"slim ros run: {args.record} already exists; choose a new bag folder", file=sys.stderr)
@@ -52,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if args.record:
         overrides["recorder"] = {"output_dir": args.record}
         nodes += ("recorder",)
-    graph = Graph(log_dir, Path(args.params) if args.params else PARAMS_FILE, overrides)
+    graph = Graph(log_dir, Path(args.params) if args.params else PARAMS_FILE, overrides, args.realtime_priority)
     try:
         graph.start(nodes)
         graph.wait_ready()

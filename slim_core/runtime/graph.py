@@ -54,13 +54,35 @@ def _environment() -> dict[str, str]:
     return env
 
 
+def realtime_scheduling(priority: int):
+    """A preexec_fn putting the child under SCHED_FIFO at ``priority`` before it execs.
+
+    The nodes of the control loop sleep between steps; on a busy machine each wake-up waits
+    for the scheduler, three times per observation -> command round. A real-time priority (as
+    robot control stacks use: ``chrt -f``) removes most of that. Set before exec, so every
+    thread (DDS receive threads included) inherits it; nodes use a few % of a core each.
+    """
+    if not 1 <= priority <= 99:
+        raise ValueError(f"SCHED_FIFO priority must be in 1..99, got {priority}")
+    return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
+# Nodes on the observation -> command path; the recorder stays at normal priority.
+CONTROL_LOOP = ("panda_sim", "skill_executor", "safety_monitor", BASELINE_NODE)
+
+
 @dataclass
 class Graph:
-    """Node processes of one graph run."""
+    """Node processes of one graph run.
+
+    ``realtime_priority`` > 0 runs the control-loop nodes under SCHED_FIFO (needs root or an
+    rtprio limit); 0 keeps normal scheduling.
+    """
 
     log_dir: Path
     params_file: Path = PARAMS_FILE
     overrides: dict[str, dict[str, object]] = field(default_factory=dict)
+    realtime_priority: int = 0
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self, nodes: tuple[str, ...] = NODES[:3]) -> None:
@@ -68,8 +90,10 @@ class Graph:
         env = _environment()
         for node in nodes:
             log = (self.log_dir / f"{node}.log").open("wb")
+            rt = self.realtime_priority > 0 and node in CONTROL_LOOP
             self.processes[node] = subprocess.Popen(
-                node_command(node, self.params_file, self.overrides.get(node)), stdout=log, stderr=subprocess.STDOUT, env=env
+                node_command(node, self.params_file, self.overrides.get(node)), stdout=log, stderr=subprocess.STDOUT,
+                env=env, preexec_fn=realtime_scheduling(self.realtime_priority) if rt else None,
             )
 
     def log(self, node: str) -> str:
