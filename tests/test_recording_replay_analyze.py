@@ -236,3 +236,29 @@ def test_ros_style_bag_pairs_each_pose_with_the_latest_safety_verdict(tmp_path: 
     assert result["safety_ratio"] == pytest.approx(1 / 3)
     assert result["constraint_rate/workspace"] == pytest.approx(2 / 3)
     assert result["coverage"] == 3  # x 0.32, 0.47, 0.56 lie in three different cells
+
+
+def test_the_viewed_hand_carries_the_recorded_tool_point(waypoint_run, tmp_path: Path) -> None:
+    """The Panda drawn in Rerun is placed by forward kinematics of the recorded joint states; its
+    hand, moved 0.1034 m along its own z axis (the model's TCP site), must land on the tool point
+    the simulation recorded on /slim/ee_pose at the same instant (Rerun stores float32: 1e-6 m)."""
+    from scipy.spatial.transform import Rotation
+
+    path, _ = waypoint_run
+    rrd = tmp_path / "view.rrd"
+    rec = rerun_view.open_recording(rrd)
+    reader = BagReader(path)
+    rerun_view.replay(reader, rec)
+    rerun_view.finish_recording(rec)
+    tool = {stamp: messages.pose_to_array(msg.pose)[:3] for stamp, msg in reader.decoded(T.EE_POSE)}
+    rows = []
+    for chunk in rr.chunk.RrdReader(rrd).store().stream():
+        if chunk.entity_path == "/world/panda/panda_hand":
+            batch = chunk.to_record_batch()
+            rows += zip(batch.column("sim_time").cast("int64").to_pylist(),
+                        batch.column("Transform3D:translation").to_pylist(),
+                        batch.column("Transform3D:quaternion").to_pylist())
+    assert len(rows) == len(tool) == 60
+    for stamp, (translation,), (quat_xyzw,) in rows:
+        tcp = np.array(translation) + Rotation.from_quat(quat_xyzw).apply([0.0, 0.0, 0.1034])
+        np.testing.assert_allclose(tcp, tool[stamp], atol=1e-6)

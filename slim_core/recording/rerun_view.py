@@ -101,7 +101,6 @@ class RerunLogger:
         self._goal: np.ndarray | None = None
         self._goal_reached = False
         self._unsafe = False
-        self._waypoints: np.ndarray | None = None
         self._log_scene()
 
     # ------------------------------------------------------------------ scene
@@ -200,11 +199,11 @@ class RerunLogger:
         self.event(f"new goal {np.round(self._goal, 3).tolist()}")
 
     def log_waypoints(self, points: np.ndarray) -> None:
-        self._waypoints = np.asarray(points, dtype=np.float64)
-        self.rec.log("world/waypoints", rr.LineStrips3D([self._waypoints], colors=[[255, 215, 0]], radii=0.003))
-        self.rec.log("world/waypoints/points", rr.Points3D(self._waypoints, radii=0.012, colors=[[255, 215, 0]],
-                                                           labels=[str(i) for i in range(len(self._waypoints))]))
-        self.event(f"trajectory of {len(self._waypoints)} waypoints")
+        points = np.asarray(points, dtype=np.float64)
+        self.rec.log("world/waypoints", rr.LineStrips3D([points], colors=[[255, 215, 0]], radii=0.003))
+        self.rec.log("world/waypoints/points", rr.Points3D(points, radii=0.012, colors=[[255, 215, 0]],
+                                                           labels=[str(i) for i in range(len(points))]))
+        self.event(f"trajectory of {len(points)} waypoints")
 
     def event(self, text: str, level: str = "INFO") -> None:
         self.rec.log("events", rr.TextLog(text, level=level))
