@@ -104,6 +104,10 @@ class RealTimePacer:
         self._steps += 1
 
 
+# Simulated time starts here, not at 0: a zero stamp means "unset" in ROS.
+SIM_CLOCK_START_NS = 1_000_000_000
+
+
 class SimLoop:
     """One PandaWorld (n_envs=1) driven by commands as they arrive."""
 
@@ -116,6 +120,12 @@ class SimLoop:
         self._pending: np.ndarray | None = None
         self._close_gripper = False
         self.last_result: StepResult | None = None
+        self.total_steps = 0  # never reset: the simulated clock runs on across episodes
+
+    @property
+    def sim_time_ns(self) -> int:
+        """Monotonic simulated time (for /clock): SIM_CLOCK_START_NS + steps x control period."""
+        return SIM_CLOCK_START_NS + round(self.total_steps * self.control_dt * 1e9)
 
     @property
     def control_dt(self) -> float:
@@ -138,6 +148,7 @@ class SimLoop:
         result = self.world.step(action[None])
         self.obs = result.obs[0]
         self.last_result = result
+        self.total_steps += 1
         self.stats.step_times.append(now)
         self.stats.sim_time += self.control_dt
         return result

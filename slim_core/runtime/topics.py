@@ -15,7 +15,7 @@ from slim_core.recording.topics import Qos, Topic
 # The executor's command before the safety monitor has seen it; only the monitor subscribes.
 ARM_COMMAND_REQUEST = "/slim/arm_command_request"
 # The standard ROS topic for node health: rejected messages, watchdog holds.
-DIAGNOSTICS = "/diagnostics"
+DIAGNOSTICS = rec.DIAGNOSTICS
 # std_msgs/Int64 seed; negative = continue the world's own random stream.
 RESET = "/slim/reset"
 

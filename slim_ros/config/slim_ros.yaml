@@ -7,7 +7,7 @@ panda_sim:
     n_cubes: 1
     seed: 0
     episode_steps: 200
-    publish_clock: false
+    publish_clock: false        # true: stamps in simulated time; give the other nodes use_sim_time: true
     command_frames: ["world"]
     command_max_age_s: 0.25
     stats_path: ""

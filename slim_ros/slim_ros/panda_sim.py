@@ -78,7 +78,8 @@ class PandaSim(Node):
             "seed": declare("seed", 0, "random seed of the world's resets"),
             "episode_steps": declare("episode_steps", 200, "control steps before the world resets itself",
                                      integer_range=[IntegerRange(from_value=1, to_value=2**31 - 1)]),
-            "publish_clock": declare("publish_clock", False, "publish /clock (simulation time) for nodes with use_sim_time"),
+            "publish_clock": declare("publish_clock", False, "publish /clock and stamp everything in simulated time "
+                                     "(the other nodes then need use_sim_time)"),
             "command_frames": declare("command_frames", ["world"], "frame_ids accepted on arm commands"),
             "command_max_age_s": declare("command_max_age_s", 0.25, "arm commands stamped longer ago are stale",
                                          floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]),
@@ -86,9 +87,15 @@ class PandaSim(Node):
         }
 
     # ------------------------------------------------------------------ callbacks
+    def now_ns(self) -> int:
+        """Stamps and staleness in the graph's time: simulated with publish_clock, else the node clock."""
+        if self.publish_clock:
+            return self.loop.sim_time_ns
+        return self.get_clock().now().nanoseconds
+
     def on_command(self, msg: Joy) -> None:
         received = time.perf_counter()
-        now = self.get_clock().now().nanoseconds
+        now = self.now_ns()
         try:
             action = validate_arm_command(
                 msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now,
@@ -127,11 +134,9 @@ class PandaSim(Node):
 
     def publish_state(self) -> None:
         world, obs = self.loop.world, self.loop.obs
+        stamp = self.now_ns()
         if self.publish_clock:
-            stamp = int(round(float(world.time[0]) * 1e9))
             self.pub_clock.publish(to_msg(Clock, m.clock(stamp)))
-        else:
-            stamp = self.get_clock().now().nanoseconds
         self.pub_joints.publish(to_msg(JointState, m.joint_state(stamp, world.joint_names, world.joint_positions()[0], world.joint_velocities()[0])))
         self.pub_ee.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "ee_pos"), OBS.get(obs, "ee_quat"))))
         self.pub_object.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "object_pos"), OBS.get(obs, "object_quat"))))
@@ -143,7 +148,7 @@ class PandaSim(Node):
     def reject(self, reason: str) -> None:
         message = f"dropped arm command: {reason}"
         self.get_logger().error(message)
-        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.get_clock().now().nanoseconds, self.get_name(), ERROR, message)))
+        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.now_ns(), self.get_name(), ERROR, message)))
 
     def close(self) -> None:
         summary = self.loop.stats.summary(self.loop.world.config.control_hz)

@@ -1,0 +1,66 @@
+"""panda_sim on its own: /clock in simulated time, reset with a seed, several cubes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseArray
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Int64
+
+from slim_core.layout import OBS
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime.sim_loop import SIM_CLOCK_START_NS
+from slim_core.world.world import PandaWorld, WorldConfig
+from slim_ros.plumbing import qos, stamp_ns
+from ros_support import start_graph
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope="module")
+def graph():
+    graph = start_graph({"panda_sim": {"publish_clock": True, "n_cubes": 3, "seed": 1, "real_time_factor": 4.0}})
+    probe = graph.probe
+    graph.clock, graph.joints, graph.cubes = [], [], []
+    probe.create_subscription(Clock, rec.CLOCK, graph.clock.append, qos(rec.CLOCK))
+    probe.create_subscription(JointState, rec.JOINT_STATES, graph.joints.append, qos(rec.JOINT_STATES))
+    probe.create_subscription(PoseArray, rec.OBJECT_POSES, graph.cubes.append, qos(rec.OBJECT_POSES))
+    graph.spin_until(lambda: probe.pub_reset.get_subscription_count() >= 1, 10, "the simulator on /slim/reset")
+    yield graph
+    graph.shutdown()
+
+
+def test_clock_advances_one_control_period_per_step(graph):
+    graph.spin_until(lambda: len(graph.clock) >= 10 and len(graph.joints) >= 10, 10, "10 clock ticks")
+    ticks = np.array([stamp_ns(c.clock) for c in graph.clock])
+    assert ticks[0] >= SIM_CLOCK_START_NS
+    # 20 Hz control: 1 / 20 s = 50 ms = 50,000,000 ns of simulated time per step, whatever the wall pace.
+    np.testing.assert_array_equal(np.diff(ticks), 50_000_000)
+    # Every state message of a step carries that step's simulated stamp.
+    clock_set = set(ticks.tolist())
+    assert all(stamp_ns(j.header.stamp) in clock_set for j in graph.joints if stamp_ns(j.header.stamp) <= ticks[-1])
+
+
+def test_reset_with_a_seed_reproduces_that_world(graph):
+    probe = graph.probe
+    n = len(probe.observations)
+    probe.pub_reset.publish(Int64(data=7))
+    graph.spin_until(lambda: len(probe.observations) > n + 1, 5, "observations after the reset")
+    expected = PandaWorld(WorldConfig(n_cubes=3), n_envs=1, seed=0).reset(seed=7)[0]
+    observed = [np.asarray(o.data) for o in probe.observations[n:]]
+    # The reset publishes the new episode's first state at once (before any step).
+    match = [np.allclose(OBS.get(o, "object_pos"), OBS.get(expected, "object_pos"), atol=1e-9) for o in observed]
+    assert any(match), "no observation matched a fresh world reset with seed 7"
+
+
+def test_several_cubes_come_as_a_pose_array(graph):
+    graph.spin_until(lambda: len(graph.cubes) > 0, 5, "object poses")
+    poses = graph.cubes[-1]
+    assert len(poses.poses) == 3 and poses.header.frame_id == rec.WORLD_FRAME
+    quats = np.array([m.pose_to_array(p)[3:] for p in poses.poses])
+    np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-9)
+    heights = np.array([p.position.z for p in poses.poses])
+    assert np.all(heights > 0.0) and np.all(heights < 0.1)  # resting on the table (5 cm cubes)
