@@ -52,6 +52,8 @@ def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: fl
 
     stats = log_dir / "stats.json"
     overrides = {**overrides, "panda_sim": {**overrides.get("panda_sim", {}), "stats_path": str(stats)}}
+    if "skill_executor" in nodes:
+        overrides["skill_executor"] = {**overrides.get("skill_executor", {}), "stats_path": str(log_dir / "executor.json")}
     with Graph(log_dir, overrides=overrides, realtime_priority=priority) as graph:
         graph.start(nodes)
         graph.wait_ready()
@@ -61,7 +63,10 @@ def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: fl
         codes = graph.stop()
     if any(codes.values()):
         raise RuntimeError(f"a node failed: {codes}; logs in {log_dir}")
-    return json.loads(stats.read_text())
+    result = json.loads(stats.read_text())
+    if (log_dir / "executor.json").exists():
+        result.update({k: v for k, v in json.loads((log_dir / "executor.json").read_text()).items() if k.startswith("policy")})
+    return result
 
 
 def _bare_world_realtime_factor(steps: int = 200) -> float:
@@ -114,6 +119,8 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "obs_to_cmd_latency_ms_p50": realtime["obs_to_cmd_latency_ms_p50"],
         "obs_to_cmd_latency_ms_p90": realtime["obs_to_cmd_latency_ms_p90"],
         "obs_to_cmd_latency_ms_max": realtime["obs_to_cmd_latency_ms_max"],
+        "policy_inference_ms_p50": realtime["policy_inference_ms_p50"],
+        "policy_inference_ms_p90": realtime["policy_inference_ms_p90"],
         "baseline_latency_ms_p50": baseline["obs_to_cmd_latency_ms_p50"],
         "baseline_latency_ms_p90": baseline["obs_to_cmd_latency_ms_p90"],
         "latency_p50_ratio_vs_baseline": realtime["obs_to_cmd_latency_ms_p50"] / baseline["obs_to_cmd_latency_ms_p50"],

@@ -19,6 +19,7 @@ skill_executor:
     deterministic: true
     torch_threads: 1
     frame_id: "world"
+    stats_path: ""
 
 safety_monitor:
   ros__parameters:

@@ -6,8 +6,12 @@ observation, stamped with the time the observation arrived, to the safety monito
 
 from __future__ import annotations
 
+import json
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
@@ -37,6 +41,8 @@ class SkillExecutorNode(Node):
         torch_threads = declare("torch_threads", 1, "CPU threads for inference (batch 1 gains nothing from more)",
                                 integer_range=[IntegerRange(from_value=1, to_value=64)])
         self.frame_id = declare("frame_id", WORLD_FRAME, "frame_id of the published commands")
+        self.stats_path = declare("stats_path", "", "write policy inference times (ms percentiles) as JSON here on shutdown")
+        self.inference_s: list[float] = []
 
         torch.set_num_threads(torch_threads)
         self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic)
@@ -70,6 +76,7 @@ class SkillExecutorNode(Node):
 
     def on_observation(self, msg: Float64MultiArray) -> None:
         received = self.get_clock().now().nanoseconds
+        began = time.perf_counter()
         try:
             action = self.executor_core.act(msg.data)
         except InvalidMessage as error:
@@ -77,6 +84,17 @@ class SkillExecutorNode(Node):
             return
         if action is not None:
             self.pub_cmd.publish(to_msg(Joy, joy_command(received, action, self.frame_id)))
+            self.inference_s.append(time.perf_counter() - began)
+
+    def close(self) -> None:
+        if not self.inference_s:
+            return
+        ms = np.asarray(self.inference_s) * 1e3
+        summary = {"policy_inference_ms_p50": float(np.percentile(ms, 50)), "policy_inference_ms_p90": float(np.percentile(ms, 90)),
+                   "policy_inference_ms_max": float(ms.max()), "commands": len(ms)}
+        if self.stats_path:
+            Path(self.stats_path).write_text(json.dumps(summary, indent=2))
+        self.get_logger().info("inference (validate + policy + publish): " + json.dumps(summary))
 
     def reject(self, reason: str) -> None:
         self.get_logger().error(reason)
