@@ -81,7 +81,7 @@ def test_a_published_skill_makes_the_arm_move(graph):
     start = ee_pos(graph)
     probe.pub_skill.publish(float_array([0.0, 3.0, 0.0, 0.0, 4.0, 0.0]))  # normalized to (0, .6, 0, 0, .8, 0)
     graph.spin_until(lambda: len(probe.requests) >= 20, 10, "20 executor commands")
-    assert np.linalg.norm(ee_pos(graph) - start) > 0.01
+    graph.spin_until(lambda: np.linalg.norm(ee_pos(graph) - start) > 0.01, 10, "the tool to move 1 cm")
     # Every command the executor sent answers an observation and is stamped within the stale limit.
     assert all(r.header.frame_id == "world" and len(r.axes) == 6 for r in probe.requests)
     assert all(np.all(np.abs(a[:6]) <= 1.0) for a in graph.applied)
@@ -95,8 +95,9 @@ def test_when_commands_stop_the_monitor_holds_the_arm(graph):
     n = len(probe.commands)
     graph.spin_until(lambda: len(probe.commands) >= n + 20, 5, "1 s of hold commands")
     assert all(np.allclose(c.axes, 0.0) for c in probe.commands[n:])
-    speed = np.linalg.norm(OBS.get(graph.nodes["panda_sim"].loop.obs, "ee_linvel"))
-    assert speed < 0.05  # m/s: the arm has come to rest
+    speed = lambda: np.linalg.norm(OBS.get(graph.nodes["panda_sim"].loop.obs, "ee_linvel"))  # noqa: E731
+    graph.spin_until(lambda: speed() < 0.01, 5, "the tool to come to rest (< 1 cm/s)")
+    assert all(np.allclose(c.axes, 0.0) for c in probe.commands[n:])
 
 
 def test_the_bag_holds_the_graph_topics(graph):
