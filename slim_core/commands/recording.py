@@ -68,13 +68,21 @@ def run_replay(args: argparse.Namespace) -> int:
         return _fail("replay", ValueError("say where the view goes: --rrd OUT.rrd, --spawn or --serve"))
     try:
         bag = BagReader(_bag_path(args.bag), allow_truncated=args.allow_truncated)
+        bag.require(rerun_view.REQUIRED_TOPICS)  # before any .rrd is created
         rec = rerun_view.open_recording(args.rrd, spawn=args.spawn, serve=args.serve)
         logged = rerun_view.replay(bag, rec)
-        rerun_view.finish_recording(rec)
     except ValueError as error:  # BagError and SchemaError are ValueErrors with one-line messages
         return _fail("replay", error)
     note = " (interrupted recording: complete chunks only)" if bag.truncated else ""
     print(f"{logged} of {len(bag)} messages from {bag.mcap_path} logged{note}" + (f" -> {args.rrd}" if args.rrd else ""))
+    if args.serve:  # the server lives as long as the recording stream
+        print("serving on rerun+http://127.0.0.1:9876/proxy (open it with: rerun rerun+http://HOST:9876/proxy); Ctrl-C stops")
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    rerun_view.finish_recording(rec)
     return 0
 
 

@@ -82,9 +82,10 @@ def run_demo(config: DemoConfig) -> DemoResult:
     world = PandaWorld(WorldConfig(episode_steps=config.steps_per_skill), n_envs=1, seed=config.seed)
     rng = np.random.default_rng(config.seed)
     skills = sample_skills(config.skills, rng)
-    live = None
+    live = live_rec = None
     if config.spawn:
-        live = rerun_view.LiveView(rerun_view.open_recording(spawn=True), world.model)
+        live_rec = rerun_view.open_recording(spawn=True)
+        live = rerun_view.LiveView(live_rec, world.model)
     bag = BagWriter(files["bag"])
     recorder = WorldRecorder(bag, world, listeners=(live.on_message,) if live else ())
 
@@ -112,6 +113,7 @@ def run_demo(config: DemoConfig) -> DemoResult:
             # Normally the skill's last step hit the time limit and the world has reset itself.
     if live:
         live.close()
+        rerun_view.finish_recording(live_rec)
 
     online = run_metrics(RunArrays(np.array(positions), np.array(unsafe),
                                    {k: np.array(v) for k, v in constraints.items()}, n_skills=len(skills)))

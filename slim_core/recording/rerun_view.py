@@ -19,6 +19,7 @@ Entity paths:
 from __future__ import annotations
 
 from collections.abc import Mapping
+import sys
 from pathlib import Path
 
 import mujoco
@@ -31,6 +32,7 @@ from slim_core.recording import topics as T
 from slim_core.recording.bag import BagReader
 
 APP_ID = "slim"
+REQUIRED_TOPICS = (T.JOINT_STATES, T.OBJECT_POSE)  # what a bag needs for the view
 TIMELINE = "sim_time"
 WAYPOINT_REACHED = 0.05  # m, the paper's success distance
 # Distinct colours for consecutive skills (tab10).
@@ -39,6 +41,7 @@ PALETTE = np.array(
      [140, 86, 75], [227, 119, 194], [127, 127, 127], [188, 189, 34], [23, 190, 207]],
     dtype=np.uint8,
 )
+_FLUSH_TIMEOUT_S = 30.0  # an unreachable viewer must not hang the command
 _STRIP_EVERY = 10  # re-log a growing trajectory strip every this many points (O(T^2 / 10) data)
 
 
@@ -67,7 +70,12 @@ def open_recording(rrd: str | Path | None = None, *, spawn: bool = False, serve:
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(rrd)))
     if spawn:
-        rr.spawn(connect=False)
+        # The viewer binary ships with rerun-sdk next to this Python (the venv need not be on PATH).
+        beside = Path(sys.executable).with_name("rerun")
+        try:  # start a viewer; the GrpcSink below streams to it
+            rr.spawn(connect=False, recording=rec, executable_path=str(beside) if beside.exists() else None)
+        except RuntimeError as error:
+            raise ValueError(f"cannot start a Rerun viewer: {str(error).strip().splitlines()[0]}") from None
         sinks.append(rr.GrpcSink())
     if serve:
         sinks.append(rr.GrpcServerSink())
@@ -209,8 +217,8 @@ class RerunLogger:
         self.rec.log("events", rr.TextLog(text, level=level))
 
     def close(self) -> None:
+        """Log what is still pending; ``finish_recording`` then closes the stream."""
         self._flush_trajectories()
-        self.rec.flush()
 
     # ------------------------------------------------------------------ trajectories
     def _color(self) -> np.ndarray:
@@ -235,8 +243,12 @@ class RerunLogger:
 
 
 def finish_recording(rec: rr.RecordingStream) -> None:
-    """Flush and close the sinks (a .rrd gets its footer and index)."""
-    rec.flush()
+    """Flush and close the sinks (a .rrd gets its footer and index). A viewer that could not be
+    reached (no display, closed window) is reported in one line; file sinks are complete anyway."""
+    try:
+        rec.flush(timeout_sec=_FLUSH_TIMEOUT_S)
+    except RuntimeError as error:
+        print(f"rerun: viewer not reached: {str(error).splitlines()[0]}", file=sys.stderr)
     rec.disconnect()
 
 
@@ -261,7 +273,7 @@ def replay(bag: BagReader, rec: rr.RecordingStream, model: mujoco.MjModel | None
     """Log every message of ``bag`` the view knows into ``rec``; returns how many were logged."""
     from slim_core.world.model import SceneSpec, build_model
 
-    bag.require([T.JOINT_STATES, T.OBJECT_POSE])
+    bag.require(REQUIRED_TOPICS)
     n_cubes = 1
     if bag.counts().get(T.OBJECT_POSES):
         n_cubes = len(next(bag.messages([T.OBJECT_POSES])).decode().poses)
