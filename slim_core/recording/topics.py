@@ -43,7 +43,7 @@ class Topic:
     msgtype: str  # ROS 2 type name, e.g. "sensor_msgs/msg/JointState"
     qos: Qos
     rate: str  # human-readable, for the table
-    producer: str  # who publishes it (ROS node / plain-Python recorder)
+    producer: str  # who publishes it: a ROS node, or WorldRecorder in plain-Python runs (it writes every topic)
     description: str
 
 
@@ -63,13 +63,13 @@ TOPICS: dict[str, Topic] = {
               "poses of all cubes (several-cube worlds)"),
         Topic(OBSERVATION, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "panda_sim",
               "42-D observation s, one labelled layout dim per slim_core.layout.OBS field"),
-        Topic(SKILL, "std_msgs/msg/Float64MultiArray", _LATCHED, "on change", "skill_executor",
+        Topic(SKILL, "std_msgs/msg/Float64MultiArray", _LATCHED, "on change", "user / demo",
               "6-D skill vector z"),
-        Topic(ARM_COMMAND, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "skill_executor",
-              "7-D action a (arm_pos 3, arm_rot 3, gripper 1)"),
+        Topic(ARM_COMMAND, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "safety_monitor",
+              "7-D action a (arm_pos 3, arm_rot 3, gripper 1); the ROS graph sends the checked command as sensor_msgs/msg/Joy here"),
         Topic(SAFETY, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "safety_monitor",
               "safety indicator I(s) and one key per constraint"),
-        Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "panda_sim",
+        Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "WorldRecorder",
               "reward components, one labelled layout dim each"),
         Topic(GOAL, "geometry_msgs/msg/PointStamped", _LATCHED, "on change", "skill_executor",
               "current goal / waypoint the object should reach"),
