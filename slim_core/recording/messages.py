@@ -6,14 +6,14 @@ and the ROS nodes copy them into rclpy messages with ``fill_ros_message``. Reade
 object with the ROS attributes (rosbags-decoded messages, rclpy messages) and return arrays.
 
 Quaternions are (w, x, y, z) in slim (``slim_core.layout``) and (x, y, z, w) in ROS; the swap
-happens here and nowhere else.
+happens here (and in its batch twin ``cdr.batch_pose_stamped``, tested to give the same bytes).
 """
 
 from __future__ import annotations
 
 import importlib
-from functools import cache
 from collections.abc import Mapping, Sequence
+from functools import cache
 from typing import Any
 
 import numpy as np
