@@ -5,5 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-export ROS_HOME="${ROS_HOME:-$(mktemp -d)}" ROS_LOG_DIR="${ROS_LOG_DIR:-$ROS_HOME/log}"
+# Two statements: export expands all its arguments before assigning (ROS_HOME would be unbound).
+export ROS_HOME="${ROS_HOME:-$(mktemp -d)}"
+export ROS_LOG_DIR="${ROS_LOG_DIR:-$ROS_HOME/log}"
 exec scripts/netns-run .venv/bin/python -m pytest -q "$@"

@@ -44,7 +44,6 @@ class PandaSim(Node):
         self.stats_path = p["stats_path"]
         self.frames = tuple(p["command_frames"])
         self.stamp_policy = StampPolicy(max_age_s=p["command_max_age_s"])
-        self.sim_time_ns = 0
 
         self.pub_obs = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
         self.pub_joints = self.create_publisher(JointState, rec.JOINT_STATES, qos(rec.JOINT_STATES))

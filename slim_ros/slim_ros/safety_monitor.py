@@ -91,8 +91,8 @@ class SafetyMonitorNode(Node):
         # Keep the request's stamp: downstream, staleness refers to the observation it answers.
         self.pub_cmd.publish(to_msg(Joy, joy_command(stamp_ns(msg.header.stamp), decision.action, msg.header.frame_id)))
         self.publish_safety(now, decision)
-        if decision.kind != FORWARD:
-            self.get_logger().warning(self.describe(decision))
+        if decision.kind != FORWARD:  # every decision is on /slim/safety; the log gets at most one a second
+            self.get_logger().warning(self.describe(decision), throttle_duration_sec=1.0)
 
     def on_watchdog(self) -> None:
         now = self.now_ns()
