@@ -54,7 +54,7 @@ def run_demo(args: argparse.Namespace) -> int:
     try:
         result = demo(DemoConfig(out=out, policy=args.policy, skills=args.skills, steps_per_skill=args.steps,
                                  seed=args.seed, spawn=args.spawn))
-    except ValueError as error:
+    except (ValueError, OSError) as error:
         return _fail("demo", error)
     print_summary(result)
     return 0
@@ -71,7 +71,7 @@ def run_replay(args: argparse.Namespace) -> int:
         bag.require(rerun_view.REQUIRED_TOPICS)  # before any .rrd is created
         rec = rerun_view.open_recording(args.rrd, spawn=args.spawn, serve=args.serve)
         logged = rerun_view.replay(bag, rec)
-    except ValueError as error:  # BagError and SchemaError are ValueErrors with one-line messages
+    except (ValueError, OSError) as error:  # BagError and SchemaError are ValueErrors, one line each
         return _fail("replay", error)
     note = " (interrupted recording: complete chunks only)" if bag.truncated else ""
     print(f"{logged} of {len(bag)} messages from {bag.mcap_path} logged{note}" + (f" -> {args.rrd}" if args.rrd else ""))
@@ -97,10 +97,13 @@ def run_analyze(args: argparse.Namespace) -> int:
         result = analyze_bag(bag)
         if args.png:
             plot_trajectories(bag, args.png)
-    except ValueError as error:
+    except (ValueError, OSError) as error:
         return _fail("analyze", error)
     out = args.json or (bag_path if bag_path.is_dir() else bag_path.parent) / "analysis.json"
-    out.write_text(json.dumps({"bag": str(bag.mcap_path), "truncated": bag.truncated, "metrics": result}, indent=2) + "\n")
+    try:
+        out.write_text(json.dumps({"bag": str(bag.mcap_path), "truncated": bag.truncated, "metrics": result}, indent=2) + "\n")
+    except OSError as error:
+        return _fail("analyze", OSError(f"{out}: cannot write the metrics ({error.strerror})"))
     print(format_table(result))
     print(f"json: {out}" + (f"   png: {args.png}" if args.png else ""))
     return 0
