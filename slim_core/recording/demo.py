@@ -53,13 +53,15 @@ def load_policy(path: Path | None, seed: int):
     """(policy, note): the given or shipped policy, or plainly an untrained one."""
     from slim_core.learning.policy import SkillPolicy, default_policy_path
 
+    if path is not None and not Path(path).exists():
+        raise ValueError(f"{path}: no such policy file")
+    path = path or (default_policy_path() if default_policy_path().exists() else None)
     if path is not None:
-        if not Path(path).exists():
-            raise ValueError(f"{path}: no such policy file")
-        return SkillPolicy.load(path), None
+        try:
+            return SkillPolicy.load(path), None
+        except Exception as error:  # torch and the checkpoint format raise many kinds
+            raise ValueError(f"{path}: cannot load the policy ({type(error).__name__}: {error})".splitlines()[0]) from None
     shipped = default_policy_path()
-    if shipped.exists():
-        return SkillPolicy.load(shipped), None
     note = f"no trained policy ships yet ({shipped} is missing): showing an UNTRAINED policy"
     return SkillPolicy.untrained(seed), note
 
