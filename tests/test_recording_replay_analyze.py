@@ -262,3 +262,12 @@ def test_the_viewed_hand_carries_the_recorded_tool_point(waypoint_run, tmp_path:
     for stamp, (translation,), (quat_xyzw,) in rows:
         tcp = np.array(translation) + Rotation.from_quat(quat_xyzw).apply([0.0, 0.0, 0.1034])
         np.testing.assert_allclose(tcp, tool[stamp], atol=1e-6)
+
+
+def test_demo_refuses_missing_or_broken_policy_files(tmp_path: Path, capsys) -> None:
+    assert main(["demo", "--out", str(tmp_path / "a"), "--policy", str(tmp_path / "nope.pt")]) == 1
+    assert "nope.pt: no such policy file" in capsys.readouterr().err
+    (tmp_path / "broken.pt").write_bytes(b"not a torch file")
+    assert main(["demo", "--out", str(tmp_path / "b"), "--policy", str(tmp_path / "broken.pt")]) == 1
+    err = capsys.readouterr().err
+    assert "broken.pt: cannot load the policy" in err and err.count("\n") == 1
