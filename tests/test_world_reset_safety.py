@@ -40,12 +40,15 @@ def test_world_reset_starts_from_fixed_pose_with_cubes_settling_in_the_square():
     world = PandaWorld(WorldConfig(n_cubes=3), n_envs=4, seed=5, n_threads=1)
     obs = world.reset()
     assert np.allclose(OBS.get(obs, "joint_pos")[:, :7], panda.READY_POSE)
+    cubes = world.object_poses()
+    # Each cube was dropped on a corner and has already tipped onto a face (its centre moves
+    # by up to about half a diagonal): the episode starts with every cube at rest.
+    assert np.all(np.abs(cubes[..., :2] - [0.5, 0.0]) <= 0.12 + 0.04)
+    assert np.allclose(cubes[..., 2], panda.CUBE_HALF, atol=2e-3)
+    assert np.abs(OBS.get(obs, "object_linvel")).max() < 1e-2
     for _ in range(20):
         result = world.step(np.zeros((4, 7)))
-    cubes = world.object_poses()
-    # a cube dropped on a corner tips onto a face: its centre moves by up to ~half a diagonal
-    assert np.all(np.abs(cubes[..., :2] - [0.5, 0.0]) <= 0.12 + 0.04)
-    assert np.allclose(cubes[..., 2], panda.CUBE_HALF, atol=2e-3)  # resting on a face
+    assert np.abs(world.object_poses() - cubes).max() < 1e-3  # nothing moves until the robot does
     assert not result.object_off_table.any()
 
 

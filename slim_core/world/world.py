@@ -24,6 +24,7 @@ from slim_core.world.osc import OscGains, osc_torques, orientation_error, rotati
 from slim_core.world.rotations import mat_to_quat, quat_to_mat, random_rotations
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
+_REST_SPEED = 1e-3  # m/s and rad/s: a cube this slow has settled
 _SELF_COLLISION_SENSOR = '<sensor><contact name="self_collision" subtree1="panda_link0" subtree2="panda_link0" data="found"/></sensor>'
 
 
@@ -57,6 +58,10 @@ class WorldConfig:
     """side of that square (m): the paper's 24 x 24 cm."""
     terminate_on_object_off_table: bool = True
     """end the episode (not bootstrapped) when a cube leaves the table."""
+    settle_max_s: float = 1.0
+    """at reset, cubes dropped in a random orientation tip onto a face; the physics runs
+    (arm held) until every cube is at rest or this much simulated time has passed, so
+    episodes start from rest and coverage counts only what the robot did."""
 
     def __post_init__(self) -> None:
         if self.substeps_per_control % self.osc_substeps:
@@ -205,6 +210,18 @@ class PandaWorld:
         self._gripper_target[ids] = panda.FINGER_STROKE
         self._episode_step[ids] = 0
         self._batch.forward(ids, stage=_STAGE_VEL)
+        self._settle(ids)
+
+    def _settle(self, ids: np.ndarray) -> None:
+        """Step the worlds ``ids`` (arm held by gravity compensation) until their cubes rest."""
+        chunk = self.config.substeps_per_control
+        moving = ids
+        cube_dofs = (self._cube_dof[:, None] + np.arange(6)).ravel()
+        for _ in range(int(np.ceil(self.config.settle_max_s / self.config.control_dt))):
+            self._batch.step(moving, nstep=chunk, stage=_STAGE_VEL)  # placed at rest: step before judging
+            moving = moving[np.abs(self._qvel[np.ix_(moving, cube_dofs)]).max(axis=1) > _REST_SPEED]
+            if moving.size == 0:
+                return
 
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply one action per world for one control step. actions: (N, 7), see ``ACTION``.
