@@ -241,3 +241,15 @@ def test_readme_topic_table_is_the_graph_table():
 
     readme = (REPO_ROOT / "README.md").read_text()
     assert graph_table() in readme, "README's ROS 2 runtime table is stale: paste slim_core.runtime.topics.graph_table()"
+
+
+def test_outside_the_workspace_the_arm_may_go_back_but_not_further(world, monitor):
+    obs = world.reset(seed=0)[0].copy()
+    OBS.get(obs, "ee_pos")[2] = 0.002  # 3 mm below the workspace floor (0.005 m): already unsafe
+    assert monitor.observe(obs)["workspace"]
+    up = monitor.decide(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0]))  # z' = 0.032: back inside
+    assert up.kind == FORWARD
+    sideways = monitor.decide(np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]))  # stays 3 mm out, no deeper
+    assert sideways.kind == FORWARD
+    down = monitor.decide(np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]))  # any fraction goes deeper
+    assert down.kind == REPLACE and "workspace" in down.fired

@@ -9,8 +9,13 @@ conservative (the OSC covers at most the commanded delta in one step), so a comm
 predicted state is safe is forwarded.
 
 Otherwise the arm delta is scaled down (clamped) to the largest fraction on a fixed grid
-whose predicted state is safe; when no fraction is, not even standing still (the state
-itself is already unsafe at rest), the command is replaced by a hold.
+whose predicted state is safe; when no fraction is, the command is replaced by a hold.
+
+A state can already be outside a position constraint (the tool below the workspace floor
+after a push, a joint inside its margin). There, a command counts as safe for that
+constraint when it does not go deeper (the violation depth, metres outside the box or
+radians past the margin, does not grow), so the arm can always be driven back; a hold
+never goes deeper.
 """
 
 from __future__ import annotations
@@ -128,6 +133,10 @@ class SafetyMonitor:
         self.obs: np.ndarray | None = None
         self.current: dict[str, bool] = {}
         self._inverse: np.ndarray | None = None
+        self._depth_now: dict[str, float] = {}
+        cfg = checker.config
+        self._q_low, self._q_high = panda.JOINT_LOWER + cfg.joint_margin, panda.JOINT_UPPER - cfg.joint_margin
+        self._ws_low, self._ws_high = np.asarray(cfg.workspace_low), np.asarray(cfg.workspace_high)
 
     @classmethod
     def for_world(cls, model: mujoco.MjModel, config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
@@ -137,15 +146,27 @@ class SafetyMonitor:
         """The training indicator's constraints on (K, 42) observations -> {name: (K,) bool}."""
         return self._checker.evaluate(obs, self._self_collision(OBS.get(obs, "joint_pos")))
 
+    def violation_depth(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """How far (K, 42) states are outside the position constraints: {name: (K,)}, 0 inside."""
+        q = OBS.get(obs, "joint_pos")[..., :7]
+        ee = OBS.get(obs, "ee_pos")
+        outside = lambda x, low, high: (np.maximum(low - x, 0) + np.maximum(x - high, 0)).sum(axis=-1)  # noqa: E731
+        return {"joint_position": outside(q, self._q_low, self._q_high), "workspace": outside(ee, self._ws_low, self._ws_high)}
+
     def observe(self, obs: np.ndarray) -> dict[str, bool]:
         """Take the latest (42,) observation; returns its constraints (the training indicator)."""
         self.obs = np.array(obs, dtype=np.float64)
         self.current = {name: bool(v[0]) for name, v in self.evaluate(self.obs[None]).items()}
+        self._depth_now = {name: float(d[0]) for name, d in self.violation_depth(self.obs[None]).items()}
         self._inverse = self._predictor.linearize(self.obs)
         return self.current
 
     def _unsafe(self, candidates: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        predicted = self.evaluate(self._predictor.predict(self.obs, candidates, self._inverse))
+        predicted_obs = self._predictor.predict(self.obs, candidates, self._inverse)
+        predicted = self.evaluate(predicted_obs)
+        for name, depth in self.violation_depth(predicted_obs).items():
+            if self.current[name]:  # already outside: only going deeper is unsafe
+                predicted[name] = predicted[name] & (depth > self._depth_now[name] + 1e-12)
         return np.logical_or.reduce([predicted[name] for name in CONSTRAINTS]), predicted
 
     def decide(self, action: np.ndarray) -> Decision:
