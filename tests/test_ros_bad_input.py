@@ -24,6 +24,7 @@ def graph():
     graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 1, 10, "the monitor on the request topic")
     graph.spin_until(lambda: probe.pub_command.get_subscription_count() >= 1, 10, "the simulator on /slim/arm_command")
     graph.spin_until(lambda: probe.pub_observation.get_subscription_count() >= 2, 10, "executor and monitor on observations")
+    graph.spin_until(lambda: graph.nodes["safety_monitor"].monitor.obs is not None, 10, "the monitor's first observation")
     graph.applied = []
     loop = graph.nodes["panda_sim"].loop
     submit = loop.submit

@@ -36,6 +36,7 @@ def graph(tmp_path_factory):
     graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 2, 10, "executor and recorder on /slim/skill")
     graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 2, 10, "monitor and recorder on the request topic")
     graph.spin_until(lambda: len(probe.observations) > 0, 10, "a first observation")
+    graph.spin_until(lambda: graph.nodes["safety_monitor"].monitor.obs is not None, 10, "the monitor's first observation")
     graph.applied = []  # every action the simulator applies, straight from its loop
     loop = graph.nodes["panda_sim"].loop
     submit = loop.submit
