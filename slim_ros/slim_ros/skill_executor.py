@@ -36,7 +36,8 @@ class SkillExecutorNode(Node):
         declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
             name, default, ParameterDescriptor(description=text, **kw)).value
         policy_path = declare("policy_path", "", "skill policy file; empty = the shipped policies/slim/policy.pt")
-        initial_skill = declare("initial_skill", [0.0], "skill z to start with (6 values); [0.0] = wait for /slim/skill")
+        initial_skill = declare("initial_skill", [0.0], "skill z to start with (6 values); [0.0] = wait for /slim/skill",
+                                dynamic_typing=True)  # accept [1, 0, 0, 0, 0, 0] (integers) as well
         deterministic = declare("deterministic", True, "act with the policy's mean instead of sampling")
         torch_threads = declare("torch_threads", 1, "CPU threads for inference (batch 1 gains nothing from more)",
                                 integer_range=[IntegerRange(from_value=1, to_value=64)])
