@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
             time.sleep(0.2)
     except KeyboardInterrupt:
         pass
-    except RuntimeError as error:
+    except (RuntimeError, FileNotFoundError) as error:
         print(f"slim ros run: {error}", file=sys.stderr)
         return 1
     finally:

@@ -86,6 +86,8 @@ class Graph:
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self, nodes: tuple[str, ...] = NODES[:3]) -> None:
+        if not Path(self.params_file).is_file():
+            raise FileNotFoundError(f"params file {self.params_file} not found (a checkout's slim_ros/config/slim_ros.yaml, or pass one)")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         env = _environment()
         for node in nodes:
