@@ -27,9 +27,9 @@ import numpy as np
 
 from slim_core.layout import ACTION, OBS
 from slim_core.runtime.validation import ARM_DIM
+from slim_core.safety import CONSTRAINTS, SafetyChecker, SelfCollisionChecker
 from slim_core.world import model as panda
-from slim_core.world.world import WorldConfig  # before slim_core.safety: safety <-> world import cycle
-from slim_core.safety import CONSTRAINTS, SafetyChecker, SelfCollisionChecker  # noqa: E402,I001
+from slim_core.world.world import WorldConfig
 
 FORWARD, CLAMP, REPLACE = "forward", "clamp", "replace"
 
