@@ -119,7 +119,6 @@ class SimLoop:
         self.stats = LoopStats()
         self._pending: np.ndarray | None = None
         self._close_gripper = False
-        self.last_result: StepResult | None = None
         self.total_steps = 0  # never reset: the simulated clock runs on across episodes
 
     @property
@@ -147,7 +146,6 @@ class SimLoop:
         self._close_gripper = bool(action[ACTION["gripper"]][0] > 0)
         result = self.world.step(action[None])
         self.obs = result.obs[0]
-        self.last_result = result
         self.total_steps += 1
         self.stats.step_times.append(now)
         self.stats.sim_time += self.control_dt
