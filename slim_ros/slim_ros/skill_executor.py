@@ -61,7 +61,7 @@ class SkillExecutorNode(Node):
             return SkillPolicy.load(path)
         if self.get_parameter("policy_path").value:
             raise FileNotFoundError(f"policy_path {path} does not exist")
-        self.get_logger().warning(f"no shipped policy at {path}: running an UNTRAINED policy (random-looking motions)")
+        self.get_logger().warning(f"no shipped policy at {path}: running an UNTRAINED policy (its mean actions are near zero: the arm barely moves)")
         return SkillPolicy.untrained(seed=0)
 
     def on_skill(self, msg: Float64MultiArray) -> None:
