@@ -114,11 +114,17 @@ def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     nodes = {}
-    for name, params in node_params.items():
-        module, cls = NODE_CLASSES[name]
-        node_class = getattr(importlib.import_module(module), cls)
-        nodes[name] = node_class(context=context, parameter_overrides=overrides(params))
-        executor.add_node(nodes[name])
+    try:
+        for name, params in node_params.items():
+            module, cls = NODE_CLASSES[name]
+            node_class = getattr(importlib.import_module(module), cls)
+            nodes[name] = node_class(context=context, parameter_overrides=overrides(params))
+            executor.add_node(nodes[name])
+    except Exception:
+        for node in nodes.values():
+            node.destroy_node()
+        rclpy.shutdown(context=context)
+        raise
     probe = Probe(context)
     executor.add_node(probe)
     return RosGraph(context, executor, nodes, probe)

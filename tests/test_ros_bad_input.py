@@ -107,3 +107,20 @@ def test_executor_still_acts_after_all_the_bad_input(graph):
     n = len(probe.requests)
     graph.spin_until(lambda: len(probe.requests) >= n + 5, 10, "executor commands after a valid skill")
     np.testing.assert_allclose(graph.nodes["skill_executor"].executor_core.skill, [1, 0, 0, 0, 0, 0])
+
+
+def test_executor_loads_the_policy_file_it_is_given_and_refuses_a_missing_one(tmp_path):
+    from slim_core.learning.policy import SkillPolicy
+
+    policy = SkillPolicy.untrained(seed=3)
+    path = policy.save(tmp_path / "policy.pt")
+    other = start_graph({"skill_executor": {"policy_path": str(path)}})
+    try:
+        loaded = other.nodes["skill_executor"].executor_core.policy
+        assert loaded.description == policy.description
+        obs, z = np.zeros((1, OBS_DIM)), np.array([[1.0, 0, 0, 0, 0, 0]])
+        np.testing.assert_array_equal(loaded.act(obs, z), policy.act(obs, z))
+    finally:
+        other.shutdown()
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        start_graph({"skill_executor": {"policy_path": str(tmp_path / "missing.pt")}})
