@@ -144,3 +144,23 @@ def test_skill_policy_api(tmp_path):
     with pytest.raises(ValueError, match="expected obs"):
         policy.act(obs[:, :40], z)
     assert default_policy_path().name == "policy.pt" and default_policy_path().parent.name == "slim"
+
+
+def test_skill_rollout_shapes_start_states_and_alive_mask():
+    from slim_core.layout import OBS
+    from slim_core.learning.evaluation import SkillRollout, rollout_skills
+
+    rollout = rollout_skills(SkillPolicy.untrained(seed=0), n_skills=4, steps=10, seed=5, threads=1)
+    assert rollout.object_positions.shape == (4, 11, 3) and rollout.unsafe.shape == (4, 10)
+    start = OBS.get(PandaWorld(WorldConfig(episode_steps=10), n_envs=4, seed=5, n_threads=1).reset(5), "object_pos")
+    np.testing.assert_array_equal(rollout.object_positions[:, 0], start)
+    assert rollout.alive.all()  # nothing fell off the table; the time limit ends exactly at step 10
+    # States after an early end do not count: env 1 ended after its first state.
+    manual = SkillRollout(
+        skills=np.zeros((2, 6)),
+        object_positions=np.tile([0.3, 0.0, 0.3], (2, 3, 1)),  # one cell of the box
+        unsafe=np.array([[True, False], [False, True]]),
+        alive=np.array([[True, True], [True, False]]),
+    )
+    assert manual.safety_ratio == pytest.approx(2 / 3)  # counted states: unsafe, safe, safe
+    assert manual.coverage == 1
