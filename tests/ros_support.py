@@ -17,7 +17,6 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import Float64MultiArray, Int64
 
 from slim_core.recording import topics as rec
-from slim_core.runtime import topics
 from slim_ros.plumbing import qos
 
 
@@ -33,17 +32,17 @@ class Probe(Node):
         self.observations: list[Float64MultiArray] = []
         for topic, kind, store in (
             (rec.ARM_COMMAND, Joy, self.commands),
-            (topics.ARM_COMMAND_REQUEST, Joy, self.requests),
+            (rec.ARM_COMMAND_REQUEST, Joy, self.requests),
             (rec.SAFETY, DiagnosticArray, self.safety),
-            (topics.DIAGNOSTICS, DiagnosticArray, self.diagnostics),
+            (rec.DIAGNOSTICS, DiagnosticArray, self.diagnostics),
             (rec.OBSERVATION, Float64MultiArray, self.observations),
         ):
             self.create_subscription(kind, topic, store.append, qos(topic))
         self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
-        self.pub_request = self.create_publisher(Joy, topics.ARM_COMMAND_REQUEST, qos(topics.ARM_COMMAND_REQUEST))
+        self.pub_request = self.create_publisher(Joy, rec.ARM_COMMAND_REQUEST, qos(rec.ARM_COMMAND_REQUEST))
         self.pub_command = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
         self.pub_observation = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
-        self.pub_reset = self.create_publisher(Int64, topics.RESET, qos(topics.RESET))
+        self.pub_reset = self.create_publisher(Int64, rec.RESET, qos(rec.RESET))
 
     def joy(self, axes, buttons=(0,), frame_id: str = "world", age_s: float = 0.0) -> Joy:
         msg = Joy()

@@ -44,7 +44,7 @@ def to_rosbags(msgtype: str, data):
             elif inner[0] == "string":
                 kwargs[name] = list(value)
             else:
-                kwargs[name] = np.asarray(value, dtype=np.float64)
+                kwargs[name] = np.asarray(value, dtype=inner[0])  # float64, float32 (Joy axes), int32 ...
         else:
             kwargs[name] = value
     return TYPESTORE.types[msgtype](**kwargs)
@@ -60,7 +60,7 @@ def sample_messages(stamp_ns: int = 1_234_567_890_123) -> dict[str, dict]:
         T.OBJECT_POSES: messages.pose_array(stamp_ns, rng.normal(size=(3, 7))),
         T.OBSERVATION: messages.observation(obs),
         T.SKILL: messages.skill(np.array([1.0, 0, 0, 0, 0, 0])),
-        T.ARM_COMMAND: messages.arm_command(rng.uniform(-1, 1, 7)),
+        T.ARM_COMMAND: messages.arm_command(stamp_ns, rng.uniform(-1.5, 1.5, 7)),  # clipped to [-1, 1]
         T.SAFETY: messages.safety(stamp_ns, {"joint_position": False, "workspace": True}, True),
         T.REWARDS: messages.rewards({"reach": 12.5, "safety": -1.0}),
         T.GOAL: messages.point_stamped(stamp_ns, [0.6, 0.1, 0.1]),
@@ -85,6 +85,21 @@ def test_empty_sequences_and_odd_string_lengths_encode_like_rosbags() -> None:
     empty = messages.joint_state(0, (), np.zeros(0), np.zeros(0))
     reference = TYPESTORE.serialize_cdr(to_rosbags("sensor_msgs/msg/JointState", empty), "sensor_msgs/msg/JointState")
     assert cdr.encode("sensor_msgs/msg/JointState", empty) == bytes(reference)
+    # Joy: header of 8 + 4 + 4 ("abc\0") bytes, then counts and 4-byte elements; also with no axes/buttons.
+    for joy in (messages.arm_command(5, np.array([0.1, -0.2, 0.3, 1.0, -1.0, 0.7, -0.5]), frame_id="abc"),
+                {"header": messages.header(5, "abcd"), "axes": np.zeros(0, np.float32), "buttons": []}):
+        reference = TYPESTORE.serialize_cdr(to_rosbags("sensor_msgs/msg/Joy", joy), "sensor_msgs/msg/Joy")
+        assert cdr.encode("sensor_msgs/msg/Joy", joy) == bytes(reference)
+
+
+def test_arm_command_is_the_joy_the_runtime_sends() -> None:
+    # axes = the arm delta clipped to [-1, 1] as float32; buttons = [1] because the gripper entry 0.2 > 0
+    joy = messages.arm_command(7, np.array([0.5, -2.0, 0.1, 0.0, 0.25, 1.5, 0.2]))
+    assert joy["axes"].dtype == np.float32 and joy["axes"].tolist() == [0.5, -1.0, np.float32(0.1), 0.0, 0.25, 1.0]
+    assert joy["buttons"] == [1] and joy["header"] == {"stamp": {"sec": 0, "nanosec": 7}, "frame_id": "world"}
+    assert messages.arm_command(7, np.zeros(7))["buttons"] == [0]  # gripper 0 is not > 0: open
+    # and back: gripper bit 0 -> -1 (open)
+    np.testing.assert_array_equal(messages.command_action(np.array([0.5] * 6), False), [0.5] * 6 + [-1.0])
 
 
 def write_sample_bag(path: Path, steps: int = 50) -> None:
@@ -139,7 +154,7 @@ def test_write_raw_stores_bytes_from_ros_unchanged(tmp_path: Path) -> None:
     header = TYPESTORE.types["std_msgs/msg/Header"](stamp=TYPESTORE.types["builtin_interfaces/msg/Time"](sec=3, nanosec=7), frame_id="")
     data = bytes(TYPESTORE.serialize_cdr(joy(header=header, axes=np.array([0.5] * 6, dtype=np.float32), buttons=np.array([1], dtype=np.int32)), "sensor_msgs/msg/Joy"))
     with BagWriter(tmp_path / "raw") as bag:
-        bag.write_raw(T.ARM_COMMAND, "sensor_msgs/msg/Joy", data, 3_000_000_007)  # the ROS graph's command type
+        bag.write_raw(T.ARM_COMMAND, "sensor_msgs/msg/Joy", data, 3_000_000_007)  # as rclpy hands it over
         with pytest.raises(ValueError, match="recorded as sensor_msgs/msg/Joy"):
             bag.write_raw(T.ARM_COMMAND, "std_msgs/msg/Float64MultiArray", b"", 0)
         with pytest.raises(ValueError, match="unknown topic"):
@@ -149,8 +164,16 @@ def test_write_raw_stores_bytes_from_ros_unchanged(tmp_path: Path) -> None:
     reader = BagReader(tmp_path / "raw")
     (message,) = list(reader.messages())
     assert message.data == data and message.decode().buttons.tolist() == [1]
-    with pytest.raises(BagError, match="has type sensor_msgs/msg/Joy, slim expects std_msgs/msg/Float64MultiArray"):
-        reader.require([T.ARM_COMMAND])
+    reader.require([T.ARM_COMMAND])  # the table's type: plain-Python and ROS bags agree
+
+
+def test_reader_refuses_a_topic_of_another_type(tmp_path: Path) -> None:
+    # Bags from before the arm command became a Joy everywhere held a Float64MultiArray there.
+    old = cdr.encode("std_msgs/msg/Float64MultiArray", messages.float64_array(np.zeros(7), (("action", 7),)))
+    with BagWriter(tmp_path / "old") as bag:
+        bag.write_raw(T.ARM_COMMAND, "std_msgs/msg/Float64MultiArray", old, 1)
+    with pytest.raises(BagError, match="has type std_msgs/msg/Float64MultiArray, slim expects sensor_msgs/msg/Joy"):
+        BagReader(tmp_path / "old").require([T.ARM_COMMAND])
 
 
 CRASH_WRITER = """
@@ -274,6 +297,8 @@ def test_batch_encoders_equal_dict_encoders_row_for_row() -> None:
     positions, quats = rng.normal(size=(n, 3)), rng.normal(size=(n, 4))
     joints, rates = rng.normal(size=(n, 9)), rng.normal(size=(n, 9))
     obs = rng.normal(size=(n, 42))
+    actions = rng.uniform(-1.5, 1.5, size=(n, 7))
+    arm, close = messages.action_command(actions)
     status = messages.safety_status((("joint_position", True), ("workspace", False)), True)
     batches = {
         "geometry_msgs/msg/PoseStamped": (cdr.batch_pose_stamped(stamps, positions, quats, "world"),
@@ -283,6 +308,8 @@ def test_batch_encoders_equal_dict_encoders_row_for_row() -> None:
         "std_msgs/msg/Float64MultiArray": (cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs),
                                            [messages.observation(o) for o in obs]),
         "rosgraph_msgs/msg/Clock": (cdr.batch_clock(stamps), [messages.clock(s) for s in stamps]),
+        "sensor_msgs/msg/Joy": (cdr.batch_joy(stamps, arm, close[:, None], "world"),
+                                [messages.arm_command(s, a) for s, a in zip(stamps, actions)]),
         "diagnostic_msgs/msg/DiagnosticArray": (
             cdr.batch_diagnostic_array(stamps, status, "world"),
             [messages.safety(s, {"joint_position": True, "workspace": False}, True) for s in stamps]),
@@ -297,7 +324,7 @@ def test_world_recorder_bag_holds_exactly_what_listeners_saw(tmp_path: Path) -> 
     from slim_core.recording.record import WorldRecorder
     from slim_core.world import PandaWorld
 
-    seen = []
+    seen, actions = [], []
     world = PandaWorld(n_envs=1, seed=4)
     rng = np.random.default_rng(4)
     with BagWriter(tmp_path / "run", flush_period_s=0.0) as bag:  # 0 s: every step drains and flushes
@@ -306,12 +333,18 @@ def test_world_recorder_bag_holds_exactly_what_listeners_saw(tmp_path: Path) -> 
             if step % 5 == 0:
                 recorder.record_skill(rng.normal(size=6))
             action = rng.uniform(-1, 1, size=(1, 7))
+            actions.append(action[0])
             recorder.record_step(action, world.step(action))
     recorded = list(BagReader(tmp_path / "run").messages())
     assert len(recorded) == len(seen) == 12 * 8 + 3
     for message, (name, data, stamp) in zip(recorded, seen):  # same order, topics, stamps and bytes
         assert (message.topic, message.stamp_ns) == (name, stamp)
         assert message.data == cdr.encode(T.TOPICS[name].msgtype, data), name
+    # Each recorded Joy stands for the action the world applied (these are in [-1, 1] already).
+    joys = [m.decode() for m in recorded if m.topic == T.ARM_COMMAND]
+    applied = np.array([messages.command_action(np.asarray(j.axes, dtype=np.float64), bool(j.buttons[0])) for j in joys])
+    np.testing.assert_allclose(applied[:, :6], np.array(actions)[:, :6], atol=1e-7)  # float32 axes
+    np.testing.assert_array_equal(applied[:, 6], np.sign(np.array(actions)[:, 6]))
 
 
 def test_rerun_opens_the_bag_itself(tmp_path: Path) -> None:

@@ -7,7 +7,7 @@ import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from slim_core.recording import schemas
-from slim_core.recording.topics import MSGTYPES, TOPICS
+from slim_core.recording.topics import MSGTYPES, RUNTIME_TOPICS, TOPICS
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -44,7 +44,7 @@ def test_stored_schemas_and_topic_table_are_up_to_date(tmp_path) -> None:
     for msgtype in MSGTYPES:
         assert schemas.schema_path(msgtype, tmp_path).read_text() == schemas.schema_text(msgtype), msgtype
     assert (tmp_path / "TOPICS.md").read_text() == (schemas.SCHEMA_DIR / "TOPICS.md").read_text()
-    for name in TOPICS:
+    for name in (*TOPICS, *RUNTIME_TOPICS):
         assert f"`{name}`" in (tmp_path / "TOPICS.md").read_text()
 
 

@@ -10,7 +10,6 @@ import pytest
 
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagReader
-from slim_core.runtime import topics
 
 pytestmark = pytest.mark.ros
 
@@ -28,7 +27,7 @@ def test_slim_ros_run_drives_the_arm_and_records(tmp_path):
     assert stats["commands"] >= 20 and stats["steps"] >= 20
     assert stats["requested_control_rate_hz"] == 20.0
     counts = BagReader(bag).counts()
-    assert counts[topics.ARM_COMMAND_REQUEST] >= 20 and counts[rec.ARM_COMMAND] >= 20
+    assert counts[rec.ARM_COMMAND_REQUEST] >= 20 and counts[rec.ARM_COMMAND] >= 20
     assert counts.get(rec.SKILL, 0) == 0  # the skill came as a parameter, not as a message
     for node in ("panda_sim", "skill_executor", "safety_monitor", "recorder"):
         assert (tmp_path / "logs" / f"{node}.log").is_file()

@@ -14,7 +14,6 @@ import pytest
 from slim_core.layout import OBS
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagReader
-from slim_core.runtime import topics
 from slim_ros.plumbing import stamp_ns
 from ros_support import float_array, start_graph
 
@@ -108,11 +107,11 @@ def test_the_bag_holds_the_graph_topics(graph):
     bag = BagReader(graph.bag)
     counts = bag.counts()
     for topic in (rec.OBSERVATION, rec.JOINT_STATES, rec.EE_POSE, rec.OBJECT_POSE, rec.OBJECT_POSES,
-                  rec.SKILL, rec.ARM_COMMAND, rec.SAFETY, topics.ARM_COMMAND_REQUEST, topics.DIAGNOSTICS):
+                  rec.SKILL, rec.ARM_COMMAND, rec.SAFETY, rec.ARM_COMMAND_REQUEST, rec.DIAGNOSTICS):
         assert counts.get(topic, 0) > 0, f"{topic} missing from the bag: {counts}"
     assert counts[rec.SKILL] == 1
     # Requests all started after every subscriber matched: the bag saw exactly what the probe saw.
-    assert counts[topics.ARM_COMMAND_REQUEST] == len(probe.requests)
+    assert counts[rec.ARM_COMMAND_REQUEST] == len(probe.requests)
     # One observation per step (+ the one at start-up, which may predate the recorder's match).
     assert sim_steps - 3 <= counts[rec.OBSERVATION] <= sim_steps + 1
     assert counts[rec.JOINT_STATES] == counts[rec.OBSERVATION]

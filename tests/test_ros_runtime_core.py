@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from slim_core.layout import ACTION, OBS
+from slim_core.recording import topics as rec
+from slim_core.recording.messages import action_command
 from slim_core.runtime import netns
 from slim_core.runtime.graph import node_command, ros_value
 from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, CommandWatchdog, SafetyMonitor, hold_action
@@ -14,7 +16,6 @@ from slim_core.runtime.topics import GRAPH, graph_table
 from slim_core.runtime.validation import (
     InvalidMessage,
     StampPolicy,
-    action_command,
     validate_arm_command,
     validate_observation,
     validate_skill,
@@ -234,6 +235,15 @@ def test_every_graph_topic_has_one_publisher_side_and_is_in_the_table():
     table = graph_table()
     for link in GRAPH:
         assert f"`{link.topic.name}`" in table and link.publishers and link.subscribers
+
+
+def test_graph_topics_are_the_recording_tables_entries():
+    # One definition per topic: the graph links the very entries of slim_core.recording.topics,
+    # so a ROS bag and a plain-Python bag give /slim/arm_command (and every other topic) one type.
+    defined = {**rec.TOPICS, **rec.RUNTIME_TOPICS}
+    for link in GRAPH:
+        assert link.topic is defined[link.topic.name], link.topic.name
+    assert rec.TOPICS[rec.ARM_COMMAND].msgtype == "sensor_msgs/msg/Joy"
 
 
 def test_readme_topic_table_is_the_graph_table():

@@ -212,6 +212,16 @@ def _float64_multi_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
     w.buf += _f64_sequence_bytes(len(layout), msg["data"])
 
 
+def _joy(msg: Mapping[str, Any], w: CdrWriter) -> None:
+    w.header(msg["header"])
+    axes = np.asarray(msg["axes"], dtype="<f4")
+    buttons = np.asarray(msg["buttons"], dtype="<i4")
+    w.u32(axes.size)  # 4-byte elements follow a uint32 count: no padding inside either sequence
+    w.buf += axes.tobytes()
+    w.u32(buttons.size)
+    w.buf += buttons.tobytes()
+
+
 def _diagnostic_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
     w.header(msg["header"])
     w.u32(len(msg["status"]))
@@ -230,6 +240,7 @@ ENCODERS: dict[str, Callable[[Mapping[str, Any], CdrWriter], None]] = {
     "geometry_msgs/msg/PoseArray": _pose_array,
     "geometry_msgs/msg/PointStamped": _point_stamped,
     "nav_msgs/msg/Path": _path,
+    "sensor_msgs/msg/Joy": _joy,
     "std_msgs/msg/Float64MultiArray": _float64_multi_array,
     "diagnostic_msgs/msg/DiagnosticArray": _diagnostic_array,
     "rosgraph_msgs/msg/Clock": _clock,
@@ -275,13 +286,14 @@ class RowLayout:
         self.size += len(data)
         return self
 
-    def field(self, name: str, dtype: str, count: int = 1) -> RowLayout:
+    def field(self, name: str, dtype: str, count: int | None = None) -> RowLayout:
+        """A scalar field, or with ``count`` an array field (values (n, count), even for count 1)."""
         item = np.dtype(dtype)
         self.align(item.itemsize)
         self.names.append(name)
-        self.formats.append((item, (count,)) if count > 1 else item)
+        self.formats.append(item if count is None else (item, (count,)))
         self.offsets.append(self.size)
-        self.size += item.itemsize * count
+        self.size += item.itemsize * (1 if count is None else count)
         return self
 
     def stamp(self) -> RowLayout:
@@ -290,8 +302,8 @@ class RowLayout:
     def header(self, frame_id: str) -> RowLayout:
         return self.stamp().const(_string_bytes(frame_id))
 
-    def f64_sequence(self, name: str, count: int) -> RowLayout:
-        return self.align(4).const(_U32.pack(count)).field(name, "<f8", count)
+    def sequence(self, name: str, dtype: str, count: int) -> RowLayout:
+        return self.align(4).const(_U32.pack(count)).field(name, dtype, count)
 
     def encode(self, n: int, **values: np.ndarray) -> np.ndarray:
         """(n, size) uint8: n messages with the given field values (arrays of length n)."""
@@ -335,7 +347,7 @@ def batch_clock(stamps_ns: np.ndarray) -> np.ndarray:
 def _joint_state_layout(names: tuple[str, ...]) -> RowLayout:
     n = len(names)
     return (RowLayout().header("").align(4).const(_strings_bytes(names))
-            .f64_sequence("position", n).f64_sequence("velocity", n).align(4).const(_U32.pack(0)))
+            .sequence("position", "<f8", n).sequence("velocity", "<f8", n).align(4).const(_U32.pack(0)))
 
 
 def batch_joint_state(stamps_ns: np.ndarray, names: tuple[str, ...], positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
@@ -353,7 +365,7 @@ def batch_float64_array(layout: Mapping[str, Any], values: np.ndarray) -> np.nda
 @lru_cache(maxsize=64)
 def _array_layout(_layout_id: int, layout_bytes: bytes, count: int) -> RowLayout:
     # keyed on the frozen layout's id (held alive by the registry) and its bytes
-    return RowLayout().const(layout_bytes).f64_sequence("data", count)
+    return RowLayout().const(layout_bytes).sequence("data", "<f8", count)
 
 
 @lru_cache(maxsize=256)
@@ -364,3 +376,15 @@ def _diagnostic_layout(frame_id: str, _status_id: int, status_bytes: bytes) -> R
 def batch_diagnostic_array(stamps_ns: np.ndarray, status: Mapping[str, Any], frame_id: str) -> np.ndarray:
     """DiagnosticArray messages (T, size) with one shared status (a frozen messages.py status)."""
     return _diagnostic_layout(frame_id, id(status), _block(status, encode_status)).encode(len(stamps_ns), **_stamps(stamps_ns))
+
+
+@lru_cache(maxsize=64)
+def _joy_layout(frame_id: str, n_axes: int, n_buttons: int) -> RowLayout:
+    return RowLayout().header(frame_id).sequence("axes", "<f4", n_axes).sequence("buttons", "<i4", n_buttons)
+
+
+def batch_joy(stamps_ns: np.ndarray, axes: np.ndarray, buttons: np.ndarray, frame_id: str) -> np.ndarray:
+    """Joy messages (T, size) from axes (T, A) (stored as float32) and buttons (T, B) (int32)."""
+    axes, buttons = np.asarray(axes), np.asarray(buttons)
+    layout = _joy_layout(frame_id, axes.shape[1], buttons.shape[1])
+    return layout.encode(len(axes), axes=axes, buttons=buttons, **_stamps(stamps_ns))

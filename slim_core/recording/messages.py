@@ -111,8 +111,29 @@ def observation(obs: np.ndarray) -> Msg:
     return float64_array(obs, OBS.fields)
 
 
-def arm_command(action: np.ndarray) -> Msg:
-    return float64_array(action, ACTION.fields)
+# The arm command is a sensor_msgs/Joy (it needs a header: stamp and frame) in every bag and
+# on the live graph: axes = the normalized arm delta (ACTION arm_pos, arm_rot), buttons = [gripper].
+ARM_DIM = ACTION["arm_pos"].stop - ACTION["arm_pos"].start + ACTION["arm_rot"].stop - ACTION["arm_rot"].start  # 6
+
+
+def action_command(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 7) actions -> (..., 6) arm axes clipped to [-1, 1] and (...,) gripper bits (> 0 closes)."""
+    action = np.asarray(action, dtype=np.float64)
+    return np.clip(action[..., :ARM_DIM], -1.0, 1.0), action[..., ACTION["gripper"].start] > 0.0
+
+
+def command_action(arm: np.ndarray, close_gripper: bool) -> np.ndarray:
+    """(6,) arm delta + gripper bit -> the (7,) world action (gripper +1 closes, -1 opens)."""
+    action = np.empty(ACTION.dim)
+    action[:ARM_DIM] = arm
+    action[ACTION["gripper"]] = 1.0 if close_gripper else -1.0
+    return action
+
+
+def arm_command(stamp_ns: int, action: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
+    """sensor_msgs/Joy arm command of a (7,) action: axes = arm delta (6, float32), buttons = [gripper]."""
+    arm, close = action_command(action)
+    return {"header": header(stamp_ns, frame_id), "axes": arm.astype(np.float32), "buttons": [int(close)]}
 
 
 def skill(z: np.ndarray) -> Msg:
@@ -144,6 +165,18 @@ def safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
         "values": values,
     }
     return cdr.freeze(status, cdr.encode_status)
+
+
+def node_status(stamp_ns: int, node: str, level: int, message: str, values: Mapping[str, str] | None = None) -> Msg:
+    """DiagnosticArray with one status named after the node (for /diagnostics on the live graph)."""
+    status = {
+        "level": level,
+        "name": node,
+        "message": message,
+        "hardware_id": "slim",
+        "values": [{"key": k, "value": str(v)} for k, v in (values or {}).items()],
+    }
+    return {"header": header(stamp_ns, ""), "status": [status]}
 
 
 def clock(stamp_ns: int) -> Msg:

@@ -8,6 +8,8 @@ metrics from it and gets the same results.
 Per step t (stamp (t + 1) * control_dt, sim time): /clock, /joint_states, /slim/ee_pose,
 /slim/object_pose, /slim/object_poses (several cubes), /slim/observation, /slim/arm_command,
 /slim/rewards, /slim/safety. On change: /slim/skill, /slim/goal; once: /slim/waypoints.
+The arm command is a sensor_msgs/Joy, as on the ROS graph: the arm delta clipped to [-1, 1]
+(float32) and the gripper bit, which is what the world applies.
 
 Why it buffers: encoding eight messages one by one costs ~50-100 us a step in Python, 4-10 %
 of a 1.4 ms world step. ``record_step`` only copies the step's numbers (a few us); every
@@ -25,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from slim_core.layout import ACTION, OBS
+from slim_core.layout import OBS
 from slim_core.recording import cdr, messages
 from slim_core.recording import topics as T
 from slim_core.recording.bag import BagWriter
@@ -128,7 +130,7 @@ class WorldRecorder:
             (T.EE_POSE, messages.pose_stamped(stamp, obs[OBS["ee_pos"]], obs[OBS["ee_quat"]])),
             (T.OBJECT_POSE, messages.pose_stamped(stamp, obs[OBS["object_pos"]], obs[OBS["object_quat"]])),
             (T.OBSERVATION, messages.observation(obs)),
-            (T.ARM_COMMAND, messages.arm_command(step.action)),
+            (T.ARM_COMMAND, messages.arm_command(stamp, step.action)),
             (T.REWARDS, messages.rewards(dict(zip(step.reward_names, step.rewards)))),
             (T.SAFETY, messages.safety(stamp, dict(step.flags), step.unsafe)),
         ]
@@ -157,9 +159,9 @@ class WorldRecorder:
         array_type = T.TOPICS[T.OBSERVATION].msgtype
         bag.write_batch(T.OBSERVATION, array_type, stamps,
                         cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs))
-        actions = np.stack([s.action for s in steps])
-        bag.write_batch(T.ARM_COMMAND, array_type, stamps,
-                        cdr.batch_float64_array(messages.array_layout(ACTION.fields)["layout"], actions))
+        arm, close = messages.action_command(np.stack([s.action for s in steps]))
+        bag.write_batch(T.ARM_COMMAND, T.TOPICS[T.ARM_COMMAND].msgtype, stamps,
+                        cdr.batch_joy(stamps, arm, close[:, None], frame))
         # Rewards and safety: one batch per distinct field table / safety status.
         for names, group in _groups(steps, lambda s: s.reward_names):
             layout = messages.array_layout(tuple((n, 1) for n in names))["layout"]

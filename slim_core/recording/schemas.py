@@ -20,7 +20,7 @@ from pathlib import Path
 
 from rosbags.typesys import get_types_from_msg
 
-from slim_core.recording.topics import MSGTYPES, TOPICS
+from slim_core.recording.topics import MSGTYPES, RUNTIME_TOPICS, TOPICS
 
 SCHEMA_DIR = Path(__file__).resolve().parents[2] / "msgs_schemas"
 SEPARATOR = "=" * 80
@@ -156,19 +156,24 @@ def generate_schema(msgtype: str) -> str:
 
 
 def topics_table() -> str:
-    """Markdown table of the recorded topics (msgs_schemas/TOPICS.md)."""
+    """Markdown tables of the recorded topics and the live graph's own (msgs_schemas/TOPICS.md)."""
     lines = [
         "# Topics slim records",
         "",
         "Generated from `slim_core/recording/topics.py` by `python -m slim_core.recording.schemas --write`.",
         "",
-        "| topic | type | QoS | rate | producer | content |",
-        "|---|---|---|---|---|---|",
     ]
-    for t in TOPICS.values():
-        qos = f"{t.qos.reliability}, {t.qos.durability}, keep_last {t.qos.depth}"
-        lines.append(f"| `{t.name}` | `{t.msgtype}` | {qos} | {t.rate} | {t.producer} | {t.description} |")
-    return "\n".join(lines) + "\n"
+    sections = (
+        ("Plain-Python runs (`WorldRecorder`) write these; ROS runs publish and record them too.", TOPICS),
+        ("Only the live ROS graph has these (`slim_core/runtime/topics.py` wires them).", RUNTIME_TOPICS),
+    )
+    for intro, table in sections:
+        lines += [intro, "", "| topic | type | QoS | rate | producer | content |", "|---|---|---|---|---|---|"]
+        for t in table.values():
+            qos = f"{t.qos.reliability}, {t.qos.durability}, keep_last {t.qos.depth}"
+            lines.append(f"| `{t.name}` | `{t.msgtype}` | {qos} | {t.rate} | {t.producer} | {t.description} |")
+        lines.append("")
+    return "\n".join(lines)
 
 
 def write_all(root: Path = SCHEMA_DIR) -> list[Path]:

@@ -21,9 +21,15 @@ REWARDS = "/slim/rewards"
 GOAL = "/slim/goal"
 WAYPOINTS = "/slim/waypoints"
 CLOCK = "/clock"
-# The standard ROS health topic: ROS runs record it (see slim_core.runtime.topics); the Rerun
-# view shows its warnings and errors (rejected commands, safety holds) as events.
+# Topics only the live ROS graph has (slim_core.runtime.topics wires them); the recorder node
+# records the first two.
+# The executor's command before the safety monitor has seen it; only the monitor subscribes.
+ARM_COMMAND_REQUEST = "/slim/arm_command_request"
+# The standard ROS health topic; the Rerun view shows its warnings and errors (rejected
+# commands, safety holds) as events.
 DIAGNOSTICS = "/diagnostics"
+# std_msgs/Int64 seed; negative = continue the world's own random stream.
+RESET = "/slim/reset"
 
 WORLD_FRAME = "world"
 
@@ -48,6 +54,9 @@ class Topic:
 
 
 _STREAM = Qos()
+# Arm commands need a header (stamp, frame): axes[6] = normalized delta pose in [-1, 1],
+# buttons = [gripper], 1 closes (slim_core.recording.messages.arm_command).
+COMMAND_TYPE = "sensor_msgs/msg/Joy"
 _LATCHED = Qos(durability="transient_local", depth=1)
 
 TOPICS: dict[str, Topic] = {
@@ -65,8 +74,8 @@ TOPICS: dict[str, Topic] = {
               "42-D observation s, one labelled layout dim per slim_core.layout.OBS field"),
         Topic(SKILL, "std_msgs/msg/Float64MultiArray", _LATCHED, "on change", "user / demo",
               "6-D skill vector z"),
-        Topic(ARM_COMMAND, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "safety_monitor",
-              "7-D action a (arm_pos 3, arm_rot 3, gripper 1); the ROS graph sends the checked command as sensor_msgs/msg/Joy here"),
+        Topic(ARM_COMMAND, COMMAND_TYPE, _STREAM, "control rate", "safety_monitor",
+              "action a: axes = 6-D normalized arm delta (arm_pos, arm_rot), buttons = [gripper 1 closes]"),
         Topic(SAFETY, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "safety_monitor",
               "safety indicator I(s) and one key per constraint"),
         Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "WorldRecorder",
@@ -80,10 +89,19 @@ TOPICS: dict[str, Topic] = {
     )
 }
 
-# Types that only the live ROS graph adds (slim_core.runtime.topics: the Joy arm command, the
-# Int64 reset); the recorder node records them raw, so their schemas ship too.
-RUNTIME_MSGTYPES = ("sensor_msgs/msg/Joy", "std_msgs/msg/Int64")
-MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in TOPICS.values()} | set(RUNTIME_MSGTYPES)))
+# The live graph's own topics (not written by plain-Python runs); their schemas ship too.
+RUNTIME_TOPICS: dict[str, Topic] = {
+    t.name: t
+    for t in (
+        Topic(ARM_COMMAND_REQUEST, COMMAND_TYPE, _STREAM, "per observation", "skill_executor",
+              "requested command: axes = 6-D normalized arm delta, buttons = [gripper 1 closes]"),
+        Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "on event", "every node",
+              "rejected input (the reason), command-timeout holds"),
+        Topic(RESET, "std_msgs/msg/Int64", _STREAM, "on demand", "user",
+              "reset the world with this seed (< 0: next seed of its stream)"),
+    )
+}
+MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in (*TOPICS.values(), *RUNTIME_TOPICS.values())}))
 
 
 def topic(name: str) -> Topic:

@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 
 from slim_core.layout import ACTION, OBS
-from slim_core.runtime.validation import ARM_DIM
+from slim_core.recording.messages import ARM_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SelfCollisionChecker
 from slim_core.world import model as panda
 from slim_core.world.world import WorldConfig

@@ -10,9 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slim_core.layout import ACTION, OBS_DIM
-
-ARM_DIM = ACTION["arm_pos"].stop - ACTION["arm_pos"].start + ACTION["arm_rot"].stop - ACTION["arm_rot"].start  # 6
+from slim_core.layout import OBS_DIM
+from slim_core.recording.messages import ARM_DIM, command_action
 SKILL_DIM = 6
 # Joy axes are float32: 1.0 survives exactly, but values computed in float64 and rounded
 # may land a few ulps above 1.
@@ -91,20 +90,6 @@ def validate_arm_command(
     check_frame(frame_id, frames, "arm command")
     check_stamp(stamp_ns, now_ns, stamp_policy, "arm command")
     return command_action(np.clip(arm, -1.0, 1.0), bool(buttons[0]))
-
-
-def command_action(arm: np.ndarray, close_gripper: bool) -> np.ndarray:
-    """(6,) arm delta + gripper bit -> the (7,) world action."""
-    action = np.empty(ACTION.dim)
-    action[: ARM_DIM] = arm
-    action[ACTION["gripper"]] = 1.0 if close_gripper else -1.0
-    return action
-
-
-def action_command(action: np.ndarray) -> tuple[np.ndarray, bool]:
-    """(7,) action -> (6,) arm axes clipped to [-1, 1] and the gripper bit (> 0 closes)."""
-    action = np.asarray(action, dtype=np.float64)
-    return np.clip(action[:ARM_DIM], -1.0, 1.0), bool(action[ACTION["gripper"]][0] > 0.0)
 
 
 def validate_skill(values) -> np.ndarray:

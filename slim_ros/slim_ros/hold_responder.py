@@ -13,7 +13,7 @@ from sensor_msgs.msg import Joy
 from std_msgs.msg import Float64MultiArray
 
 from slim_core.recording import topics as rec
-from slim_core.runtime.messages import joy_command
+from slim_core.recording.messages import arm_command
 from slim_core.runtime.monitor import hold_action
 from slim_ros.plumbing import qos, run, to_msg
 
@@ -27,7 +27,7 @@ class HoldResponder(Node):
         self.get_logger().info("hold_responder ready")
 
     def on_observation(self, msg: Float64MultiArray) -> None:
-        self.pub_cmd.publish(to_msg(Joy, joy_command(self.get_clock().now().nanoseconds, self.hold)))
+        self.pub_cmd.publish(to_msg(Joy, arm_command(self.get_clock().now().nanoseconds, self.hold)))
 
 
 def main(args: list[str] | None = None) -> int:

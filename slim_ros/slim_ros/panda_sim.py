@@ -25,8 +25,6 @@ from std_msgs.msg import Float64MultiArray, Int64
 from slim_core.layout import OBS
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
-from slim_core.runtime import topics
-from slim_core.runtime.messages import ERROR, node_status
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command
 from slim_core.world.world import PandaWorld, WorldConfig
@@ -51,9 +49,9 @@ class PandaSim(Node):
         self.pub_object = self.create_publisher(PoseStamped, rec.OBJECT_POSE, qos(rec.OBJECT_POSE))
         self.pub_objects = self.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES))
         self.pub_clock = self.create_publisher(Clock, rec.CLOCK, qos(rec.CLOCK)) if self.publish_clock else None
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.DIAGNOSTICS))
+        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
         self.create_subscription(Joy, rec.ARM_COMMAND, self.on_command, qos(rec.ARM_COMMAND))
-        self.create_subscription(Int64, topics.RESET, self.on_reset, qos(topics.RESET))
+        self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
 
         period = self.loop.control_dt / self.real_time_factor if self.real_time_factor > 0 else self.loop.control_dt
         self.pacer = RealTimePacer(period) if self.real_time_factor > 0 else None
@@ -147,7 +145,7 @@ class PandaSim(Node):
     def reject(self, reason: str) -> None:
         message = f"dropped arm command: {reason}"
         self.get_logger().error(message)
-        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.now_ns(), self.get_name(), ERROR, message)))
+        self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.now_ns(), self.get_name(), m.ERROR, message)))
 
     def close(self) -> None:
         summary = self.loop.stats.summary(self.loop.world.config.control_hz)

@@ -18,8 +18,6 @@ from std_msgs.msg import Float64MultiArray
 
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
-from slim_core.runtime import topics
-from slim_core.runtime.messages import ERROR, OK, WARN, joy_command, node_status
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command, validate_observation
 from slim_core.world.model import SceneSpec, build_model
@@ -27,7 +25,7 @@ from slim_core.world.world import WorldConfig
 from slim_ros.plumbing import qos, run, stamp_ns, to_msg
 
 DECISION_STATUS = "safety_monitor/decision"
-_LEVEL = {FORWARD: OK, CLAMP: WARN}
+_LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
 
 
 class SafetyMonitorNode(Node):
@@ -54,9 +52,9 @@ class SafetyMonitorNode(Node):
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
         self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.DIAGNOSTICS))
+        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
         self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
-        self.create_subscription(Joy, topics.ARM_COMMAND_REQUEST, self.on_request, qos(topics.ARM_COMMAND_REQUEST))
+        self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, self.on_request, qos(rec.ARM_COMMAND_REQUEST))
         self.create_timer(1.0 / control_hz, self.on_watchdog)
         self.get_logger().info(f"safety_monitor ready: hold after {timeout_s:g} s without commands")
 
@@ -67,7 +65,7 @@ class SafetyMonitorNode(Node):
         try:
             obs = validate_observation(msg.data)
         except InvalidMessage as error:
-            self.report(ERROR, f"dropped observation: {error}")
+            self.report(m.ERROR, f"dropped observation: {error}")
             return
         self.monitor.observe(obs)
 
@@ -79,17 +77,17 @@ class SafetyMonitorNode(Node):
                 frame_id=msg.header.frame_id, frames=self.frames, stamp_policy=self.stamp_policy,
             )
         except InvalidMessage as error:
-            self.report(ERROR, f"dropped arm command: {error}")
+            self.report(m.ERROR, f"dropped arm command: {error}")
             return
         if self.monitor.obs is None:
-            self.report(WARN, "no observation yet: cannot judge commands, holding")
+            self.report(m.WARN, "no observation yet: cannot judge commands, holding")
             return
         self.watchdog.feed(now)
         self.holding_reported = False
         decision = self.monitor.decide(action)
         self.close_gripper = bool(decision.action[-1] > 0)
         # Keep the request's stamp: downstream, staleness refers to the observation it answers.
-        self.pub_cmd.publish(to_msg(Joy, joy_command(stamp_ns(msg.header.stamp), decision.action, msg.header.frame_id)))
+        self.pub_cmd.publish(to_msg(Joy, m.arm_command(stamp_ns(msg.header.stamp), decision.action, msg.header.frame_id)))
         self.publish_safety(now, decision)
         if decision.kind != FORWARD:  # every decision is on /slim/safety; the log gets at most one a second
             self.get_logger().warning(self.describe(decision), throttle_duration_sec=1.0)
@@ -101,9 +99,9 @@ class SafetyMonitorNode(Node):
         if not self.holding_reported:
             silence = self.watchdog.silence_s(now)
             why = "no command received yet" if silence is None else f"no command for {silence:.2f} s"
-            self.report(WARN, f"{why}: holding the arm")
+            self.report(m.WARN, f"{why}: holding the arm")
             self.holding_reported = True
-        self.pub_cmd.publish(to_msg(Joy, joy_command(now, hold_action(self.close_gripper), self.frames[0])))
+        self.pub_cmd.publish(to_msg(Joy, m.arm_command(now, hold_action(self.close_gripper), self.frames[0])))
 
     @staticmethod
     def describe(decision: Decision) -> str:
@@ -117,7 +115,7 @@ class SafetyMonitorNode(Node):
     def publish_safety(self, now: int, decision: Decision) -> None:
         data = m.safety(now, decision.current, decision.unsafe_now)
         data["status"].append({
-            "level": _LEVEL.get(decision.kind, ERROR),
+            "level": _LEVEL.get(decision.kind, m.ERROR),
             "name": DECISION_STATUS,
             "message": self.describe(decision),
             "hardware_id": "panda",
@@ -131,11 +129,11 @@ class SafetyMonitorNode(Node):
 
     def report(self, level: int, message: str) -> None:
         # rclpy's logger binds one severity to each call site: two calls, not one with a chosen method.
-        if level == ERROR:
+        if level == m.ERROR:
             self.get_logger().error(message)
         else:
             self.get_logger().warning(message)
-        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.now_ns(), self.get_name(), level, message)))
+        self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.now_ns(), self.get_name(), level, message)))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -22,10 +22,9 @@ from std_msgs.msg import Float64MultiArray
 
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.recording import topics as rec
+from slim_core.recording.messages import ERROR, arm_command, node_status
 from slim_core.recording.topics import WORLD_FRAME
-from slim_core.runtime import topics
 from slim_core.runtime.executor import SkillExecutor
-from slim_core.runtime.messages import ERROR, joy_command, node_status
 from slim_core.runtime.validation import InvalidMessage
 from slim_ros.plumbing import qos, run, to_msg
 
@@ -47,8 +46,8 @@ class SkillExecutorNode(Node):
 
         torch.set_num_threads(torch_threads)
         self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic)
-        self.pub_cmd = self.create_publisher(Joy, topics.ARM_COMMAND_REQUEST, qos(topics.ARM_COMMAND_REQUEST))
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos(topics.DIAGNOSTICS))
+        self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND_REQUEST, qos(rec.ARM_COMMAND_REQUEST))
+        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
         self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
         self.create_subscription(Float64MultiArray, rec.SKILL, self.on_skill, qos(rec.SKILL))
         if list(initial_skill) != [0.0]:
@@ -84,7 +83,7 @@ class SkillExecutorNode(Node):
             self.reject(f"dropped observation: {error}")
             return
         if action is not None:
-            self.pub_cmd.publish(to_msg(Joy, joy_command(received, action, self.frame_id)))
+            self.pub_cmd.publish(to_msg(Joy, arm_command(received, action, self.frame_id)))
             self.inference_s.append(time.perf_counter() - began)
 
     def close(self) -> None:
