@@ -15,11 +15,14 @@ from pathlib import Path
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
+from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagWriter
 from slim_core.runtime.topics import GRAPH, LINKS, RECORDER
 from slim_ros.plumbing import qos, run
 
 RECORDED = tuple(link.topic.name for link in GRAPH if RECORDER in link.subscribers)
+# Topics of the observation -> command loop: `slim ros run` starts its clock once the recorder hears them.
+CONTROL_LOOP_TOPICS = (rec.OBSERVATION, rec.ARM_COMMAND_REQUEST, rec.ARM_COMMAND)
 
 
 def message_class(msgtype: str) -> type:
@@ -40,13 +43,24 @@ class Recorder(Node):
             raise ValueError(f"cannot record {unknown}: not in the graph table ({', '.join(LINKS)})")
         path = Path(output_dir or f"runs/ros_bag_{datetime.now():%Y%m%d_%H%M%S}")
         self.writer = BagWriter(path)
+        self._path = path
+        self._control_loop = []  # subscriptions that must be matched before the recorder is ready
         for name in names:
             msgtype = LINKS[name].topic.msgtype
             self.writer.add_topic(name, msgtype, LINKS[name].topic.qos)
-            self.create_subscription(message_class(msgtype), name, self._writer_for(name, msgtype), qos(name), raw=True)
+            sub = self.create_subscription(message_class(msgtype), name, self._writer_for(name, msgtype), qos(name), raw=True)
+            if name in CONTROL_LOOP_TOPICS:
+                self._control_loop.append(sub)
         # Chunks are also closed on a timer, so a quiet graph still reaches the disk.
         self.create_timer(self.writer.flush_period_s, self.writer.flush)
-        self.get_logger().info(f"recorder ready: recording {len(names)} topics to {path}")
+        self.get_logger().info(f"recording {len(names)} topics to {path}")
+        self._ready_timer = self.create_timer(0.02, self._report_ready)
+
+    def _report_ready(self) -> None:
+        """Say "ready" once the control loop's publishers are matched: from then on nothing is missed."""
+        if all(sub.get_publisher_count() > 0 for sub in self._control_loop):
+            self._ready_timer.cancel()
+            self.get_logger().info(f"recorder ready: control-loop topics matched, recording to {self._path}")
 
     def _writer_for(self, name: str, msgtype: str):
         def write(data: bytes) -> None:
