@@ -65,3 +65,23 @@ def test_scripted_reach_close_lift_lifts_cube(world):
     assert OBS.get(obs, "joint_pos")[0, 7] == pytest.approx(0.05, abs=0.006)  # fingers stopped by the cube
     go(cube + [0, 0, 0.25], 1, 40)
     assert OBS.get(obs, "object_pos")[0, 2] - cube[2] >= 0.10
+
+
+def test_osc_decouples_the_task_and_keeps_posture_in_the_null_space():
+    from slim_core.world.osc import OscGains, osc_torques
+
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(4, 7, 7))
+    mass = a @ a.transpose(0, 2, 1) + 7 * np.eye(7)  # symmetric positive definite
+    jac = rng.normal(size=(4, 6, 7))
+    gains = OscGains(position=100.0, orientation=50.0, posture=10.0, singularity_damping=0.0)
+    zeros6, q = np.zeros((4, 6)), rng.normal(size=(4, 7))
+    error = rng.normal(size=(4, 6))
+    task_acc = lambda tau: np.einsum("nij,nj->ni", jac @ np.linalg.inv(mass), tau)  # noqa: E731  xdd = J M^-1 tau at rest
+
+    # Posture alone (no pose error): the tool does not accelerate.
+    tau = osc_torques(jac, mass, q, np.zeros((4, 7)), zeros6, zeros6, posture=q + 0.3, gains=gains)
+    assert np.abs(tau).max() > 0.1 and np.abs(task_acc(tau)).max() < 1e-9
+    # Pose error alone (posture met): unit-mass task dynamics, xdd = Kp e.
+    tau = osc_torques(jac, mass, q, np.zeros((4, 7)), error, zeros6, posture=q, gains=gains)
+    assert np.allclose(task_acc(tau), error * [100, 100, 100, 50, 50, 50])

@@ -54,7 +54,7 @@ def orientation_error(goal: np.ndarray, current: np.ndarray) -> np.ndarray:
     0.5 * sum_i current_i x goal_i over the frames' axes: equals sin(angle) * axis, the
     usual small-angle pose error, exact in direction for any angle below pi.
     """
-    return 0.5 * np.cross(current.transpose(0, 2, 1), goal.transpose(0, 2, 1)).sum(axis=1)
+    return 0.5 * cross(current.transpose(0, 2, 1), goal.transpose(0, 2, 1)).sum(axis=1)
 
 
 def osc_torques(
@@ -70,13 +70,20 @@ def osc_torques(
     """Joint torques (N, 7) from J (N,6,7), M (N,7,7), q, qdot (N,7), pose error and reference twist (N,6)."""
     kp = np.array([gains.position] * 3 + [gains.orientation] * 3)
     kd = 2.0 * np.sqrt(kp)
-    mass_inv = np.linalg.inv(mass)
     jt = jacobian.transpose(0, 2, 1)
-    lam = np.linalg.inv(jacobian @ mass_inv @ jt + gains.singularity_damping * np.eye(6))
+    minv_jt = np.linalg.solve(mass, jt)  # M^-1 J^T, (N, 7, 6)
+    lam = np.linalg.inv(jacobian @ minv_jt + gains.singularity_damping * np.eye(6))
     twist = np.einsum("nij,nj->ni", jacobian, qvel)
     force = np.einsum("nij,nj->ni", lam, kp * pose_error + kd * (reference_twist - twist))
-    jbar = mass_inv @ jt @ lam
-    null_projector = np.eye(7) - jt @ jbar.transpose(0, 2, 1)
     posture_acc = gains.posture * (posture - qpos) - 2.0 * np.sqrt(gains.posture) * qvel
     tau_posture = np.einsum("nij,nj->ni", mass, posture_acc)
-    return np.einsum("nij,nj->ni", jt, force) + np.einsum("nij,nj->ni", null_projector, tau_posture)
+    # (I - J^T Jbar^T) tau_posture without forming the projector: Jbar^T tau = Lambda J M^-1 tau.
+    jbar_t_tau = np.einsum("nij,nj->ni", lam, np.einsum("nji,nj->ni", minv_jt, tau_posture))
+    return np.einsum("nij,nj->ni", jt, force - jbar_t_tau) + tau_posture
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (np.cross's axis handling costs more than the maths here)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)

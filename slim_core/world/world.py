@@ -20,7 +20,7 @@ from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
 from slim_core.rewards import reach_reward
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
 from slim_core.world import model as panda
-from slim_core.world.osc import OscGains, osc_torques, orientation_error, rotation_from_axis_angle
+from slim_core.world.osc import OscGains, cross, osc_torques, orientation_error, rotation_from_axis_angle
 from slim_core.world.rotations import mat_to_quat, quat_to_mat, random_rotations
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
@@ -374,7 +374,7 @@ class PandaWorld:
         """
         axis = self._xaxis[:, self._arm_jnt]
         anchor = self._xanchor[:, self._arm_jnt]
-        linear = np.cross(axis, point[:, None, :] - anchor)
+        linear = cross(axis, point[:, None, :] - anchor)
         return np.concatenate([linear, axis], axis=2).transpose(0, 2, 1)
 
     def _apply_osc(self, goal_pos: np.ndarray, goal_rot: np.ndarray, reference_twist: np.ndarray) -> None:
