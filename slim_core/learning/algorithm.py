@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from slim_core.layout import OBS, OBS_DIM
-from slim_core.learning.advantages import batch_normalize, generalized_advantages
+from slim_core.learning.advantages import combine_advantages, generalized_advantages
 from slim_core.learning.config import TrainConfig
 from slim_core.learning.networks import Actor, Critic, RunningNorm, StatePhi, VmfDiscriminator
 from slim_core.learning.skills import skill_log_prob
@@ -160,7 +160,7 @@ class MultiCriticPPO:
             cost = float(rollout.unsafe.mean())
             self.lagrange_multiplier = (self.lagrange_multiplier + self.config.lagrange_lr * (cost - self.config.cost_limit)).clamp(min=0.0)
             weights["safety"] = float(self.lagrange_multiplier)
-        combined = sum(weights[name] * batch_normalize(adv) for name, adv in advantages.items())
+        combined = combine_advantages(list(advantages.values()), [weights[name] for name in advantages])
         if self.config.safety_lagrangian:
             combined = combined / (1.0 + float(self.lagrange_multiplier))
         return combined
