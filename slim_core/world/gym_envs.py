@@ -41,16 +41,20 @@ class PandaEnv(gym.Env):
         self.observation_space = OBSERVATION_SPACE
         self.action_space = ACTION_SPACE
         self.world = PandaWorld(config, n_envs=1, seed=0, n_threads=1)
+        self._seeded = False
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
-        if seed is None and not hasattr(self, "_seeded"):
+        if seed is None and not self._seeded:  # first reset without a seed: draw one, as Gymnasium does
             seed = int(self.np_random.integers(2**31))
         self._seeded = True
         return self.world.reset(seed)[0], {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        result = self.world.step(np.asarray(action, dtype=np.float64).reshape(1, -1) if np.ndim(action) == 1 else action)
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (ACTION_DIM,):
+            raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
+        result = self.world.step(action[None])
         # The world resets itself at the end of an episode; a single env returns the
         # final observation and waits for the caller's reset().
         return (
