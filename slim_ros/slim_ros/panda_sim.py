@@ -26,9 +26,9 @@ from slim_core.layout import OBS
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
-from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command
+from slim_core.runtime.validation import InvalidMessage, StampPolicy
 from slim_core.world.world import PandaWorld, WorldConfig
-from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import command_action, qos, run, to_msg
 
 
 class PandaSim(Node):
@@ -94,10 +94,7 @@ class PandaSim(Node):
         received = time.perf_counter()
         now = self.now_ns()
         try:
-            action = validate_arm_command(
-                msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now,
-                frame_id=msg.header.frame_id, frames=self.frames, stamp_policy=self.stamp_policy,
-            )
+            action = command_action(msg, now, self.frames, self.stamp_policy)
         except InvalidMessage as error:
             self.reject(str(error))
             return

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import numpy as np
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -13,6 +14,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from slim_core.recording.messages import fill_ros_message
 from slim_core.runtime.netns import require_confinement
 from slim_core.runtime.topics import LINKS
+from slim_core.runtime.validation import StampPolicy, validate_arm_command
 
 
 def qos(topic: str) -> QoSProfile:
@@ -41,6 +43,14 @@ def _bytes_levels(data: Mapping[str, Any]) -> Mapping[str, Any]:
 
 def stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def command_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: StampPolicy) -> np.ndarray:
+    """The validated (7,) action of a sensor_msgs/Joy arm command; InvalidMessage says why not."""
+    return validate_arm_command(
+        msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now_ns,
+        frame_id=msg.header.frame_id, frames=frames, stamp_policy=stamp_policy,
+    )
 
 
 def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:

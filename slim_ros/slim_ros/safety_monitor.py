@@ -19,10 +19,10 @@ from std_msgs.msg import Float64MultiArray
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
-from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_arm_command, validate_observation
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_observation
 from slim_core.world.model import SceneSpec, build_model
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import command_action, qos, run, stamp_ns, to_msg
 
 DECISION_STATUS = "safety_monitor/decision"
 _LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
@@ -72,10 +72,7 @@ class SafetyMonitorNode(Node):
     def on_request(self, msg: Joy) -> None:
         now = self.now_ns()
         try:
-            action = validate_arm_command(
-                msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now,
-                frame_id=msg.header.frame_id, frames=self.frames, stamp_policy=self.stamp_policy,
-            )
+            action = command_action(msg, now, self.frames, self.stamp_policy)
         except InvalidMessage as error:
             self.report(m.ERROR, f"dropped arm command: {error}")
             return
