@@ -20,12 +20,9 @@ import platform
 import sys
 import time
 
-import mujoco
 import numpy as np
-from mujoco import batch as mjbatch
 
 from slim_core.commands.bench import add_common, report
-from slim_core.world import PandaWorld, WorldConfig
 
 
 def register(bench: argparse._SubParsersAction) -> None:
@@ -38,11 +35,31 @@ def register(bench: argparse._SubParsersAction) -> None:
     parser.set_defaults(run=lambda args: report(run(args.n_envs, args.threads, args.control_steps, args.rounds), args.json))
 
 
+def _control_recording_world(config, n_envs: int, threads: int):
+    """A ``PandaWorld`` that keeps the (N, nu) controls of every torque update in ``trace`` (when a list)."""
+    from slim_core.world import PandaWorld
+
+    class ControlRecordingWorld(PandaWorld):
+        trace: list[np.ndarray] | None = None
+
+        def step_physics(self, nstep: int, ids: np.ndarray | None = None) -> None:
+            if self.trace is not None:
+                self.trace.append(self.physics_state()[2])
+            super().step_physics(nstep, ids)
+
+    return ControlRecordingWorld(config, n_envs=n_envs, seed=0, n_threads=threads)
+
+
 def run(n_envs: int = 64, threads: int = 0, control_steps: int = 100, rounds: int = 5) -> dict:
+    import mujoco  # here, not at the top: `slim --help` must not pay for MuJoCo
+    from mujoco import batch as mjbatch
+
+    from slim_core.world import WorldConfig
+
     threads = threads or os.cpu_count() or 1
     config = WorldConfig()
     substeps = config.substeps_per_control
-    world = PandaWorld(config, n_envs=n_envs, seed=0, n_threads=threads)
+    world = _control_recording_world(config, n_envs, threads)
     raw = mjbatch.Batch(world.model, nsim=n_envs, nthread=threads, persistent=True)
     rng = np.random.default_rng(0)
 
@@ -59,14 +76,14 @@ def run(n_envs: int = 64, threads: int = 0, control_steps: int = 100, rounds: in
 
     def env_round() -> tuple[float, tuple, list]:
         world.reset()
-        start_state = (world._qpos.copy(), world._qvel.copy())
-        world.control_trace = trace = []
+        start_state = world.physics_state()[:2]
+        world.trace = trace = []
         actions = rng.uniform(-1.0, 1.0, size=(control_steps, n_envs, 7))
         start = time.perf_counter()
         for a in actions:
             world.step(a)
         rate = control_steps * n_envs / (time.perf_counter() - start)
-        world.control_trace = None
+        world.trace = None
         return rate, start_state, trace
 
     def replay_round(start_state: tuple, trace: list) -> float:
@@ -101,7 +118,7 @@ def run(n_envs: int = 64, threads: int = 0, control_steps: int = 100, rounds: in
 
     # One bare mj_step loop on one MjData, for comparison with published per-core figures.
     data = mujoco.MjData(world.model)
-    data.qpos[:] = world._qpos[0]
+    data.qpos[:] = world.physics_state()[0][0]
     mujoco.mj_forward(world.model, data)
     start, n = time.perf_counter(), 20000
     for _ in range(n):

@@ -16,7 +16,6 @@ import sys
 import time
 
 import numpy as np
-import torch
 
 from slim_core.commands.bench import add_common, report
 
@@ -32,6 +31,8 @@ def register(bench: argparse._SubParsersAction) -> None:
 
 def run(config_name: str = "slim", rounds: int = 5, threads: int = 0) -> dict:
     import tempfile
+
+    import torch  # here, not at the top: `slim --help` must not pay for torch
 
     from slim_core.learning.config import get_config
     from slim_core.learning.runner import Trainer

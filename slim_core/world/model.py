@@ -63,6 +63,7 @@ TABLE_TOP = 0.0  # the robot base stands on the table top, z = 0
 TABLE_HALF = (0.6, 0.75, 0.025)
 TABLE_CENTER_XY = (0.4, 0.0)
 TCP_SITE = "tcp"
+SELF_COLLISION_SENSOR = "self_collision"
 
 # Link capsule radii (m), base to wrist: a little fatter than the castings' narrowest parts.
 LINK_RADII = (0.06, 0.06, 0.06, 0.055, 0.055, 0.05, 0.045, 0.04)
@@ -239,8 +240,24 @@ def scene_xml(spec: SceneSpec = SceneSpec()) -> str:
 
 
 def build_model(spec: SceneSpec = SceneSpec()) -> mujoco.MjModel:
-    """Compile the scene."""
-    return mujoco.MjModel.from_xml_string(scene_xml(spec))
+    """Compile the scene with a self-collision sensor (``SELF_COLLISION_SENSOR``, sensordata[0]).
+
+    The sensor is MuJoCo's contact sensor between the robot's subtree and itself, reporting
+    whether any contact was found (1.0) or not (0.0); the exclude list already limits
+    those contacts to real self-collisions.
+    """
+    scene = mujoco.MjSpec.from_string(scene_xml(spec))
+    sensor = scene.add_sensor(
+        name=SELF_COLLISION_SENSOR,
+        type=mujoco.mjtSensor.mjSENS_CONTACT,
+        objtype=mujoco.mjtObj.mjOBJ_XBODY,  # an xbody names its whole subtree
+        objname=ROBOT_BODIES[0],
+        reftype=mujoco.mjtObj.mjOBJ_XBODY,
+        refname=ROBOT_BODIES[0],
+    )
+    # intprm = (fields reported as a bit set, reduction 0 = none, contacts reported)
+    sensor.intprm = [1 << mujoco.mjtConDataField.mjCONDATA_FOUND.value, 0, 1]
+    return scene.compile()
 
 
 def dh_forward_kinematics(q: np.ndarray) -> np.ndarray:

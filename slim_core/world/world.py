@@ -25,7 +25,6 @@ from slim_core.world.rotations import mat_to_quat, quat_to_mat, random_rotations
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
 _REST_SPEED = 1e-3  # m/s and rad/s: a cube this slow has settled
-_SELF_COLLISION_SENSOR = '<sensor><contact name="self_collision" subtree1="panda_link0" subtree2="panda_link0" data="found"/></sensor>'
 
 
 @dataclass(frozen=True)
@@ -126,7 +125,7 @@ class PandaWorld:
         self.n_envs = n_envs
         self.n_threads = n_threads or min(2, n_envs)
         spec = panda.SceneSpec(n_cubes=config.n_cubes, physics_dt=config.physics_dt)
-        self.model = mujoco.MjModel.from_xml_string(panda.scene_xml(spec).replace("</mujoco>", _SELF_COLLISION_SENSOR + "</mujoco>"))
+        self.model = panda.build_model(spec)
         self._batch = mjbatch.Batch(self.model, nsim=n_envs, nthread=self.n_threads, persistent=True)
         self.safety = SafetyChecker(config.safety)
         self._lookup_ids()
@@ -135,8 +134,6 @@ class PandaWorld:
         self._episode_step = np.zeros(n_envs, dtype=np.int64)
         self._active = np.zeros(n_envs, dtype=np.int64)
         self._gripper_target = np.full(n_envs, panda.FINGER_STROKE)
-        self.control_trace: list[np.ndarray] | None = None
-        """Set to a list to record the (N, nu) controls of every torque update (benchmarks replay them)."""
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -155,6 +152,7 @@ class PandaWorld:
         self._cube_dof = m.jnt_dofadr[cubes]  # 6 each: world linear, body-frame angular
         self._cube_body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"cube{k}") for k in range(self.config.n_cubes)])
         self._tcp = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
+        self._self_collision = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, panda.SELF_COLLISION_SENSOR)]
         self._arm_actuators = np.arange(7)
         self._finger_actuators = np.arange(7, 9)
         # Dense arm block of the mass matrix gathered from MuJoCo's compressed M:
@@ -218,7 +216,7 @@ class PandaWorld:
         moving = ids
         cube_dofs = (self._cube_dof[:, None] + np.arange(6)).ravel()
         for _ in range(int(np.ceil(self.config.settle_max_s / self.config.control_dt))):
-            self._batch.step(moving, nstep=chunk, stage=_STAGE_VEL)  # placed at rest: step before judging
+            self.step_physics(chunk, moving)  # placed at rest: step before judging
             moving = moving[np.abs(self._qvel[np.ix_(moving, cube_dofs)]).max(axis=1) > _REST_SPEED]
             if moving.size == 0:
                 return
@@ -244,13 +242,11 @@ class PandaWorld:
             fingers = self._ctrl[:, self._finger_actuators]
             fingers += np.clip(self._gripper_target[:, None] - fingers, -finger_step, finger_step)
             self._ctrl[:, self._finger_actuators] = fingers
-            if self.control_trace is not None:
-                self.control_trace.append(self._ctrl.copy())
-            self._batch.step(nstep=cfg.osc_substeps, stage=_STAGE_VEL)
+            self.step_physics(cfg.osc_substeps)
         self._episode_step += 1
 
         final_obs = self.observe()
-        constraints = self.safety.evaluate(final_obs, self._sensordata[:, 0] > 0)
+        constraints = self.safety.evaluate(final_obs, self.self_collisions())
         off_table = self.objects_off_table()
         terminated = off_table & cfg.terminate_on_object_off_table
         truncated = (self._episode_step >= cfg.episode_steps) & ~terminated
@@ -342,7 +338,15 @@ class PandaWorld:
 
     def self_collisions(self) -> np.ndarray:
         """(N,) bool: robot-robot contacts in the current state."""
-        return self._sensordata[:, 0] > 0
+        return self._sensordata[:, self._self_collision] > 0
+
+    def step_physics(self, nstep: int, ids: np.ndarray | None = None) -> None:
+        """Advance the worlds ``ids`` (default all) by ``nstep`` physics steps under their current controls."""
+        self._batch.step(ids, nstep=nstep, stage=_STAGE_VEL)
+
+    def physics_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Copies of every world's MuJoCo qpos (N, nq), qvel (N, nv) and ctrl (N, nu)."""
+        return self._qpos.copy(), self._qvel.copy(), self._ctrl.copy()
 
     @property
     def time(self) -> np.ndarray:
