@@ -80,3 +80,18 @@ def test_out_of_range_actions_are_clipped():
     big = a.step(np.array([[5.0, -9, 3, 0, 0, 2, 7]])).obs
     unit = b.step(np.array([[1.0, -1, 1, 0, 0, 1, 1]])).obs
     assert np.array_equal(big, unit)
+
+
+def test_single_env_refuses_to_step_past_the_end_of_an_episode():
+    env = PandaEnv(WorldConfig(episode_steps=2))
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        env.step(np.zeros(7))
+    first, _ = env.reset(seed=3)
+    env.step(np.zeros(7))
+    last, _, terminated, truncated, info = env.step(np.zeros(7))
+    assert truncated and not terminated and info["episode_step"] == 2
+    with pytest.raises(gym.error.ResetNeeded, match="after an episode"):
+        env.step(np.zeros(7))
+    again, _ = env.reset(seed=3)
+    assert np.array_equal(again, first)  # same seed, same start; the new episode begins at step 1
+    assert env.step(np.zeros(7))[4]["episode_step"] == 1

@@ -17,6 +17,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from slim_core.layout import ACTION_DIM, OBS_DIM
+from slim_core.rewards import reach_reward
 from slim_core.world.world import PandaWorld, StepResult, WorldConfig
 
 OBSERVATION_SPACE = gym.spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
@@ -33,7 +34,13 @@ def _info(result: StepResult, index: slice | int) -> dict[str, Any]:
 
 
 class PandaEnv(gym.Env):
-    """One Panda tabletop world as a ``gymnasium.Env``."""
+    """One Panda tabletop world as a ``gymnasium.Env``.
+
+    As Gymnasium requires, ``reset()`` comes first and again after every step that
+    returned terminated or truncated; ``step`` raises ``gymnasium.error.ResetNeeded``
+    otherwise (the world underneath has already begun a new episode, which the caller
+    has not seen).
+    """
 
     metadata = {"render_modes": []}
 
@@ -42,24 +49,29 @@ class PandaEnv(gym.Env):
         self.action_space = ACTION_SPACE
         self.world = PandaWorld(config, n_envs=1, seed=0, n_threads=1)
         self._seeded = False
+        self._needs_reset = True
 
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
         super().reset(seed=seed)
         if seed is None and not self._seeded:  # first reset without a seed: draw one, as Gymnasium does
             seed = int(self.np_random.integers(2**31))
         self._seeded = True
+        self._needs_reset = False
         return self.world.reset(seed)[0], {}
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (ACTION_DIM,):
             raise ValueError(f"action must have shape ({ACTION_DIM},), got {action.shape}")
+        if self._needs_reset:
+            raise gym.error.ResetNeeded("PandaEnv.step: call reset() first, and again after an episode terminated or truncated")
         result = self.world.step(action[None])
         # The world resets itself at the end of an episode; a single env returns the
         # final observation and waits for the caller's reset().
+        self._needs_reset = bool(result.terminated[0] or result.truncated[0])
         return (
             result.final_obs[0],
-            float(result.reach_reward[0]),
+            float(reach_reward(result.final_obs[0])),
             bool(result.terminated[0]),
             bool(result.truncated[0]),
             _info(result, 0),
@@ -88,7 +100,7 @@ class PandaVectorEnv(gym.vector.VectorEnv):
         info = _info(result, slice(None))
         info["final_obs"] = result.final_obs
         info["_final_obs"] = done
-        return result.obs, result.reach_reward, result.terminated, result.truncated, info
+        return result.obs, reach_reward(result.final_obs), result.terminated, result.truncated, info
 
     def close_extras(self, **kwargs: Any) -> None:
         self.world.close()
