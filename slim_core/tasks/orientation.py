@@ -1,0 +1,71 @@
+"""Orientation matching: turn the cube to a goal orientation, up to its symmetry.
+
+A plain cube looks the same under the 24 rotations of the octahedral group (the signed
+permutation matrices with determinant +1), so the distance between the cube's orientation R
+and a goal G is the angle of the smallest rotation taking R onto any equivalent of G:
+min_S angle(G^T R S). Success: within 20 degrees. Goals are drawn uniformly on SO(3), the
+distribution the cubes start from before they settle. Up to symmetry no two orientations are
+more than 62.8 degrees apart.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import permutations, product
+
+import numpy as np
+
+from slim_core.world.rotations import quat_to_mat, random_rotations
+
+SUCCESS_ANGLE = np.deg2rad(20.0)
+"""rad: the cube within 20 degrees of the goal (up to symmetry) counts as reached."""
+
+
+def _cube_symmetries() -> np.ndarray:
+    matrices = []
+    for perm in permutations(range(3)):
+        for signs in product((1.0, -1.0), repeat=3):
+            m = np.zeros((3, 3))
+            m[np.arange(3), perm] = signs
+            if np.linalg.det(m) > 0:
+                matrices.append(m)
+    return np.array(matrices)
+
+
+CUBE_SYMMETRIES = _cube_symmetries()
+"""(24, 3, 3): the rotations that map the cube onto itself."""
+assert len(CUBE_SYMMETRIES) == 24
+
+
+def validate_goal_quaternions(goals: np.ndarray) -> np.ndarray:
+    """``goals`` (..., 4) (w, x, y, z) normalized, if finite and not zero; ValueError otherwise."""
+    goals = np.asarray(goals, dtype=np.float64)
+    if goals.ndim == 0 or goals.shape[-1] != 4:
+        raise ValueError(f"goal orientations must be quaternions (..., 4) (w, x, y, z), got shape {goals.shape}")
+    norm = np.linalg.norm(goals, axis=-1, keepdims=True)
+    if not np.isfinite(goals).all() or np.any(norm < 1e-9):
+        raise ValueError("goal orientations must be finite, non-zero quaternions")
+    return goals / norm
+
+
+def orientation_distance(object_quats: np.ndarray, goal_quats: np.ndarray) -> np.ndarray:
+    """(...,) angle (rad) from cube orientations (..., 4) to the nearest symmetric equivalent of the goals (..., 4)."""
+    relative = np.swapaxes(quat_to_mat(goal_quats), -1, -2) @ quat_to_mat(object_quats)  # G^T R
+    # trace(G^T R S) for every S at once: sum_ij (G^T R)_ij S_ji
+    traces = np.einsum("...ij,sji->...s", relative, CUBE_SYMMETRIES)
+    cos = np.clip((traces.max(axis=-1) - 1.0) / 2.0, -1.0, 1.0)
+    return np.arccos(cos)
+
+
+def orientation_reached(object_quats: np.ndarray, goal_quats: np.ndarray, threshold: float = SUCCESS_ANGLE) -> np.ndarray:
+    """(...,) bool: the cube is within ``threshold`` rad of the goal, up to symmetry."""
+    return orientation_distance(object_quats, goal_quats) < threshold
+
+
+@dataclass(frozen=True)
+class OrientationGoals:
+    """The goal distribution of orientation matching: uniform on SO(3)."""
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 4) goal quaternions (w, x, y, z)."""
+        return random_rotations(rng, n)
