@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import re
+import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -38,3 +42,40 @@ def test_slim_ros_run_rejects_an_existing_bag_folder(tmp_path):
     result = subprocess.run([sys.executable, "-m", "slim_core.cli", "ros", "run", "--record", str(tmp_path / "bag")],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2 and "already exists" in result.stderr
+
+
+def _start_ros_run(tmp_path) -> tuple[subprocess.Popen, dict[str, int]]:
+    """`slim ros run` in its own session (as a terminal would hold it); returns it and its nodes' pids."""
+    proc = subprocess.Popen([sys.executable, "-m", "slim_core.cli", "ros", "run", "--log-dir", str(tmp_path / "logs")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    for line in proc.stderr:
+        if line.startswith("graph running:"):
+            pids = dict(re.findall(r"(\w+) \(pid (\d+)\)", line))
+            return proc, {node: int(pid) for node, pid in pids.items()}
+    raise AssertionError(f"slim ros run ended before its graph ran (rc {proc.wait()})")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent's wait is missing
+
+
+def test_sigterm_to_slim_ros_run_stops_every_node(tmp_path):
+    proc, pids = _start_ros_run(tmp_path)
+    assert set(pids) == {"panda_sim", "skill_executor", "safety_monitor"}
+    assert all(_alive(pid) for pid in pids.values()), {n: Path(f"/proc/{p}/stat").read_text() if Path(f"/proc/{p}").exists() else "gone" for n, p in pids.items()}
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == 0, proc.stderr.read()[-2000:]
+    assert [node for node, pid in pids.items() if _alive(pid)] == []
+
+
+def test_ctrl_c_exits_0_without_a_crash_report(tmp_path):
+    proc, pids = _start_ros_run(tmp_path)
+    os.killpg(proc.pid, signal.SIGINT)  # what the terminal does: the whole foreground group
+    assert proc.wait(timeout=30) == 0
+    rest = proc.stderr.read()
+    assert "exited" not in rest and "Traceback" not in rest, rest[-2000:]
+    assert [node for node, pid in pids.items() if _alive(pid)] == []

@@ -1,14 +1,24 @@
 """``slim ros run``: the ROS 2 graph in one command where ``ros2 launch`` does not exist.
 
 Starts panda_sim, skill_executor and safety_monitor (and the recorder with ``--record``) as
-separate processes inside a loopback-only network namespace, with the installed params
-file; Ctrl-C stops them cleanly.
+separate processes inside the named loopback-only network namespace ``slim`` (so that a
+second terminal can join it), with the installed params file; Ctrl-C or SIGTERM stops them
+cleanly and exits 0.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+
+from slim_core.runtime.netns import DEFAULT_NAMESPACE
+
+
+def _add_netns(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--netns", default=DEFAULT_NAMESPACE, metavar="NAME",
+                        help=f"named loopback-only network namespace to run in (default {DEFAULT_NAMESPACE!r}; "
+                             "'' = a private one no other terminal can reach)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                             help="run sim, executor and monitor under SCHED_FIFO at this priority (needs root; e.g. 10)")
     run_parser.add_argument("--params", help="params YAML (default: slim_ros/config/slim_ros.yaml)")
     run_parser.add_argument("--log-dir", default="runs/ros_logs", help="one log file per node (default runs/ros_logs)")
+    _add_netns(run_parser)
     run_parser.set_defaults(run=run)
     parser.set_defaults(run=lambda args: (parser.print_help(), 2)[1])
 
@@ -42,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     if args.record and Path(args.record).exists():
         print(f"slim ros run: {args.record} already exists; choose a new bag folder", file=sys.stderr)
         return 2
-    reexec_confined()
+    reexec_confined(namespace=args.netns or None)
 
     log_dir = Path(args.log_dir)
     stats_path = log_dir / "panda_sim_stats.json"
@@ -55,10 +66,13 @@ def run(args: argparse.Namespace) -> int:
         overrides["recorder"] = {"output_dir": args.record}
         nodes += ("recorder",)
     graph = Graph(log_dir, Path(args.params) if args.params else PARAMS_FILE, overrides, args.realtime_priority)
+    for signum in (signal.SIGTERM, signal.SIGHUP):  # like Ctrl-C: stop the nodes, then exit 0
+        signal.signal(signum, _interrupt)
     try:
         graph.start(nodes)
         graph.wait_ready()
-        print(f"graph running: {', '.join(nodes)} (logs in {log_dir}/); Ctrl-C to stop", file=sys.stderr)
+        pids = ", ".join(f"{node} (pid {proc.pid})" for node, proc in graph.processes.items())
+        print(f"graph running: {pids}; logs in {log_dir}/; Ctrl-C to stop", file=sys.stderr, flush=True)
         end = time.monotonic() + args.duration if args.duration else float("inf")
         while time.monotonic() < end:
             dead = [n for n, p in graph.processes.items() if p.poll() is not None]
@@ -72,7 +86,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"slim ros run: {error}", file=sys.stderr)
         return 1
     finally:
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # a second signal must not cut the shutdown short
+            signal.signal(signum, signal.SIG_IGN)
         codes = graph.stop()
     if stats_path.exists():
         print(json.dumps(json.loads(stats_path.read_text())))
     return 0 if all(code == 0 for code in codes.values()) else 1
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt

@@ -4,10 +4,15 @@ Each node runs as ``python -m slim_ros.<node> --ros-args --params-file <yaml> -p
 same entry points colcon installs to lib/slim_ros/), logs to its own file, and is stopped
 with SIGINT (rclpy's clean shutdown), then SIGKILL if it hangs. No rclpy in this module:
 the caller must already be inside the loopback-only namespace (``netns.require_confinement``).
+
+Nodes run in their own process group, so a terminal's Ctrl-C reaches only the parent, which
+then stops them in order (no node dies before the parent knows it is shutting down), and they
+get SIGINT from the kernel if the parent itself dies (``PR_SET_PDEATHSIG``), even by SIGKILL.
 """
 
 from __future__ import annotations
 
+import ctypes
 import os
 import signal
 import subprocess
@@ -67,6 +72,20 @@ def realtime_scheduling(priority: int):
     return lambda: os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _child_setup(realtime_priority: int):
+    """preexec_fn of every node: SIGINT when the parent dies, then SCHED_FIFO if asked."""
+    realtime = realtime_scheduling(realtime_priority) if realtime_priority > 0 else None
+
+    def setup() -> None:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGINT)
+        if realtime is not None:
+            realtime()
+    return setup
+
+
 # Nodes on the observation -> command path; the recorder stays at normal priority.
 CONTROL_LOOP = ("panda_sim", "skill_executor", "safety_monitor", BASELINE_NODE)
 
@@ -92,10 +111,10 @@ class Graph:
         env = _environment()
         for node in nodes:
             log = (self.log_dir / f"{node}.log").open("wb")
-            rt = self.realtime_priority > 0 and node in CONTROL_LOOP
+            priority = self.realtime_priority if node in CONTROL_LOOP else 0
             self.processes[node] = subprocess.Popen(
                 node_command(node, self.params_file, self.overrides.get(node)), stdout=log, stderr=subprocess.STDOUT,
-                env=env, preexec_fn=realtime_scheduling(self.realtime_priority) if rt else None,
+                env=env, preexec_fn=_child_setup(priority), process_group=0,
             )
 
     def log(self, node: str) -> str:

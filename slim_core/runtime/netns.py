@@ -5,6 +5,10 @@ whatever listens on the real interfaces. ``scripts/netns-run`` starts a command 
 network namespace holding only ``lo``; these checks let a process (test, node, benchmark)
 verify that it is really confined before it initializes rclpy.
 
+A graph that a second terminal must reach (``slim ros run``, then ``slim ros send``) lives in a
+*named* namespace instead (``ip netns add slim``, only ``lo``, brought up): every command that
+names it enters the same loopback. Nothing in it can reach another interface either.
+
 ``/sys/class/net`` is not a reliable witness: sysfs shows the namespace of whoever mounted
 it, so after ``unshare -n`` it still lists the host's interfaces. ``socket.if_nameindex``
 asks the kernel about the calling process's own namespace.
@@ -16,12 +20,17 @@ import fcntl
 import os
 import socket
 import struct
+import subprocess
 import sys
 from pathlib import Path
 
 NETNS_RUN = Path(__file__).resolve().parents[2] / "scripts" / "netns-run"
 # Set by a real ROS install (docker/, a robot) where DDS is meant to reach the network.
 ALLOW_NETWORK_ENV = "SLIM_ALLOW_NETWORK"
+# The named namespace `slim ros run` starts its graph in and `slim ros send` joins.
+DEFAULT_NAMESPACE = "slim"
+NAMED_NAMESPACES = Path("/run/netns")
+DEFAULT_DOMAIN_ID = "42"  # the same default as scripts/netns-run
 
 _SIOCGIFFLAGS = 0x8913
 _IFF_UP = 0x1
@@ -70,13 +79,44 @@ def require_confinement(what: str = "this process") -> None:
         )
 
 
-def reexec_confined(module: str = "slim_core.cli") -> None:
-    """Unless already confined, replace this process by ``python -m module <same args>`` under netns-run.
+def ensure_named_namespace(name: str) -> Path:
+    """Create the named namespace ``name`` if needed, bring its loopback up, check it holds only ``lo``.
 
-    Commands that start a ROS graph (``slim ros run``, ``slim bench ros``) call this first, so
-    the user types the plain command and the rule still holds.
+    Returns its path (/run/netns/NAME). RuntimeError if it cannot be made or holds another interface.
+    """
+    if not name or "/" in name or name.startswith("."):
+        raise RuntimeError(f"invalid network namespace name {name!r}")
+    path = NAMED_NAMESPACES / name
+    steps = ([] if path.exists() else [["ip", "netns", "add", name]]) + [["ip", "-n", name, "link", "set", "lo", "up"]]
+    for step in steps:
+        done = subprocess.run(step, capture_output=True, text=True)
+        if done.returncode != 0:
+            raise RuntimeError(f"`{' '.join(step)}` failed: {done.stderr.strip() or done.returncode} (needs root)")
+    listed = subprocess.run(["ip", "-n", name, "-o", "link", "show"], capture_output=True, text=True, check=True).stdout
+    names = sorted(line.split(":")[1].strip().split("@")[0] for line in listed.splitlines() if line.strip())
+    if names != ["lo"]:
+        raise RuntimeError(f"network namespace {name!r} has interfaces {names}; slim only runs where there is just 'lo'")
+    return path
+
+
+def reexec_confined(module: str = "slim_core.cli", namespace: str | None = None) -> None:
+    """Unless already confined, replace this process by ``python -m module <same args>`` confined.
+
+    ``namespace`` None: a fresh namespace of its own (scripts/netns-run), gone when the command
+    ends. A name: the shared named namespace, so commands in other terminals can join the graph.
+    Commands that start or talk to a ROS graph call this first, so the user types the plain
+    command and the rule still holds. Already confined (a test, a netns-run shell): nothing to do.
     """
     if is_confined() or os.environ.get(ALLOW_NETWORK_ENV) == "1":
         return
-    print(f"(re-running inside a loopback-only network namespace: {NETNS_RUN})", file=sys.stderr, flush=True)
-    os.execv(str(NETNS_RUN), [str(NETNS_RUN), sys.executable, "-m", module, *sys.argv[1:]])
+    command = [sys.executable, "-m", module, *sys.argv[1:]]
+    if namespace is None:
+        print(f"(re-running inside a loopback-only network namespace: {NETNS_RUN})", file=sys.stderr, flush=True)
+        os.execv(str(NETNS_RUN), [str(NETNS_RUN), *command])
+    try:
+        path = ensure_named_namespace(namespace)
+    except RuntimeError as error:
+        raise SystemExit(f"slim: {error}") from None
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    env.setdefault("ROS_DOMAIN_ID", DEFAULT_DOMAIN_ID)
+    os.execvpe("nsenter", ["nsenter", f"--net={path}", "--", *command], env)
