@@ -1,10 +1,12 @@
 """Operational space control and grasping in the real MuJoCo world."""
 
+import mujoco
 import numpy as np
 import pytest
 
 from slim_core.layout import OBS
 from slim_core.world import PandaWorld, WorldConfig
+from slim_core.world import model as panda
 from slim_core.world.rotations import quat_to_mat
 
 
@@ -46,25 +48,48 @@ def test_zero_action_holds_pose_for_seconds(world):
     assert np.linalg.norm(OBS.get(result.obs, "ee_linvel")[0]) < 1e-2
 
 
-def test_scripted_reach_close_lift_lifts_cube(world):
+def _go(world, obs, target, grip, steps):
+    """Scripted tool motion: a proportional step toward ``target`` each control step, gripper ``grip``."""
+    for _ in range(steps):
+        a = np.zeros(7)
+        a[:3] = np.clip((target - OBS.get(obs, "ee_pos")[0]) / world.config.max_delta_pos, -1, 1)
+        a[6] = grip
+        obs = world.step(a[None]).obs
+    return obs
+
+
+def _close_on_cube(world):
+    """Place the cube under the tool, reach down around it and close (12 steps). -> (obs, cube start)."""
     world.set_object_poses([0], np.array([[[0.52, -0.04, 0.025, 1, 0, 0, 0]]]))
     obs = world.observe()
     cube = OBS.get(obs, "object_pos")[0].copy()
+    obs = _go(world, obs, cube + [0, 0, 0.12], -1, 25)
+    obs = _go(world, obs, cube, -1, 25)
+    return _go(world, obs, cube, 1, 12), cube
 
-    def go(target, grip, steps):
-        nonlocal obs
-        for _ in range(steps):
-            a = np.zeros(7)
-            a[:3] = np.clip((target - OBS.get(obs, "ee_pos")[0]) / world.config.max_delta_pos, -1, 1)
-            a[6] = grip
-            obs = world.step(a[None]).obs
 
-    go(cube + [0, 0, 0.12], -1, 25)
-    go(cube, -1, 25)
-    go(cube, 1, 12)  # close
+def test_scripted_reach_close_lift_lifts_cube(world):
+    obs, cube = _close_on_cube(world)
     assert OBS.get(obs, "joint_pos")[0, 7] == pytest.approx(0.05, abs=0.006)  # fingers stopped by the cube
-    go(cube + [0, 0, 0.25], 1, 40)
+    obs = _go(world, obs, cube + [0, 0, 0.25], 1, 40)
     assert OBS.get(obs, "object_pos")[0, 2] - cube[2] >= 0.10
+
+
+def test_grasp_force_is_the_servo_stiffness_times_the_finger_opening(world):
+    obs, cube = _close_on_cube(world)
+    _go(world, obs, cube, 1, 8)  # the set-point ramps 0.04 m -> 0 at 0.05 m/s: 0.8 s = 16 steps in all
+    qpos, qvel, ctrl = world.physics_state()
+    data = mujoco.MjData(world.model)
+    data.qpos[:], data.qvel[:], data.ctrl[:] = qpos[0], qvel[0], ctrl[0]
+    mujoco.mj_forward(world.model, data)
+    fingers = [world.model.joint(j).qposadr[0] for j in panda.FINGER_JOINTS]
+    servos = [world.model.actuator(f"{j}_servo").id for j in panda.FINGER_JOINTS]
+    opening, force = data.qpos[fingers], data.actuator_force[servos]
+    assert np.all(ctrl[0, servos] == 0.0)  # set-point: closed
+    # Position servo at rest: F = kp (0 - q) - kv qdot = -1500 N/m x q; the pads sink ~2 mm into
+    # the 5 cm cube, so q ~ 0.023 m and F ~ -34 N per finger, inside the 70 N force range.
+    assert force == pytest.approx(-panda.FINGER_KP * opening, abs=0.5)
+    assert np.all((30.0 < -force) & (-force < panda.FINGER_KP * panda.CUBE_HALF)) and panda.FINGER_KP * panda.CUBE_HALF < panda.FINGER_FORCE
 
 
 def test_osc_decouples_the_task_and_keeps_posture_in_the_null_space():

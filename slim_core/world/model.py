@@ -46,7 +46,12 @@ HAND_YAW = -np.pi / 4  # hand mounted on the flange, rotated -pi/4 about its z a
 TCP_OFFSET = 0.1034  # tool centre point along the flange z axis (m)
 FINGER_STROKE = 0.04  # per finger (m)
 FINGER_SPEED = 0.05  # per finger (m/s)
-FINGER_FORCE = 70.0  # continuous grasp force (N)
+FINGER_FORCE = 70.0  # the Panda Hand's continuous force (N): the finger servos' force range
+FINGER_KP = 1500.0  # finger servo stiffness (N/m)
+# Closing drives each finger's servo set-point to 0 (closed). A finger stopped by an object at
+# opening q presses with FINGER_KP * q, not FINGER_FORCE: 1500 N/m x 0.025 m = 37.5 N on the
+# 5 cm cube (about 34 N measured, the pads sinking 2 mm into it). The 70 N range would bind
+# only beyond q = 70 / 1500 = 47 mm, outside the 40 mm stroke, so it never does.
 READY_POSE = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
 
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
@@ -209,7 +214,7 @@ def scene_xml(spec: SceneSpec = SceneSpec()) -> str:
         f'<motor name="{j}_motor" joint="{j}" ctrlrange="{-t} {t}"/>'
         for j, t in zip(ARM_JOINTS, JOINT_TORQUE_MAX)
     ) + "".join(
-        f'<position name="{j}_servo" joint="{j}" kp="1500" kv="40" ctrlrange="0 {FINGER_STROKE}" '
+        f'<position name="{j}_servo" joint="{j}" kp="{FINGER_KP:g}" kv="40" ctrlrange="0 {FINGER_STROKE}" '
         f'forcerange="{-FINGER_FORCE} {FINGER_FORCE}"/>'
         for j in FINGER_JOINTS
     )
