@@ -13,7 +13,8 @@ from scipy import special, stats
 
 from slim_core.layout import OBS, OBS_DIM
 from slim_core.learning.advantages import batch_normalize, combine_advantages, generalized_advantages
-from slim_core.learning.algorithm import MultiCriticPPO, discovery_reward
+from slim_core.learning.algorithm import MultiCriticPPO
+from slim_core.rewards import discovery_reward, terminal_value
 from slim_core.learning.config import get_config
 from slim_core.learning.networks import StatePhi, log_vmf_normalizer
 from slim_core.learning.skills import SkillSchedule, sample_skills, skill_log_prob
@@ -43,6 +44,48 @@ def test_gae_hand_computed_with_termination_truncation_and_rollout_end():
     torch.testing.assert_close(ret[:, 0], torch.tensor([3.0, 7.0, 4.5, 4.0]))
 
 
+def test_a_terminated_step_bootstraps_from_the_terms_terminal_value():
+    gamma, lam = 0.5, 0.5
+    # One env, two steps: t=0 goes on, t=1 terminates (cube off the table) with V(final) = 3 ignored.
+    rewards = torch.tensor([[0.0], [-1.0]])
+    values = torch.tensor([[-1.0], [-2.0]])
+    next_values = torch.tensor([[-2.0], [3.0]])
+    terminated = dones = torch.tensor([[0.0], [1.0]])
+    # safety's terminal value: -1 / (1 - 0.5) = -2 (unsafe forever).
+    # t=1: delta = -1 + 0.5 * (-2) - (-2) = 0;           A = 0
+    # t=0: delta = 0 + 0.5 * (-2) - (-1) = 0;            A = 0 + 0.25 * 0 = 0
+    adv, ret = generalized_advantages(rewards, values, next_values, terminated, dones, gamma, lam, terminal_value("safety", gamma))
+    torch.testing.assert_close(adv, torch.zeros(2, 1))
+    torch.testing.assert_close(ret, torch.tensor([[-1.0], [-2.0]]))
+    assert terminal_value("safety", 0.99) == pytest.approx(-100.0)
+    assert terminal_value("reach", 0.99) == terminal_value("discovery", 0.99) == 0.0
+
+
+def test_knocking_the_cube_off_never_raises_a_critics_return():
+    """Two hand-made episodes from the same state under the slim learner's own targets: one stays
+    safe for its 4 steps, one knocks the cube off at step 2 (unsafe, terminated). With V = 0 and
+    lambda = 1 the returns are the discounted reward sums, so the comparison is exact."""
+    algo = MultiCriticPPO(get_config("slim", n_envs=2, rollout_steps=4, minibatches=2, phi_minibatches=2, gae_lambda=1.0))
+    r = Rollout.empty(4, 2)
+    r.skills[:] = torch.nn.functional.normalize(torch.ones(6), dim=0)
+    r.next_skills[:] = r.skills
+    r.object_off_table[1, 1] = 1.0
+    r.terminated[1, 1] = 1.0
+    r.truncated[3, 0] = 1.0  # env 0's episode reaches its time limit at t=3
+    r.truncated[3, 1] = 1.0  # env 1 is a new episode from t=2
+    for critic in algo.critics.values():  # V == 0 everywhere
+        torch.nn.init.zeros_(critic.body[-1].weight)
+        torch.nn.init.zeros_(critic.body[-1].bias)
+    rewards = {"reach": torch.zeros(4, 2), "discovery": torch.zeros(4, 2), "safety": -r.training_unsafe}
+    _, returns, _ = algo.critic_targets(r, rewards)
+    # safe episode: 0; knocked off at t=1: -1 + gamma * (-1 / (1 - gamma)) = -1 / (1 - gamma) = -100 at t=1.
+    assert float(returns["safety"][0, 0]) == pytest.approx(0.0)
+    assert float(returns["safety"][1, 1]) == pytest.approx(-100.0, rel=1e-5)
+    assert float(returns["safety"][0, 1]) == pytest.approx(0.99 * -100.0, rel=1e-5)
+    for name in ("reach", "discovery"):
+        assert float(returns[name][0, 1]) <= float(returns[name][0, 0])
+
+
 def test_batch_normalization_and_sum_of_advantages():
     a = torch.tensor([1.0, 2.0, 3.0, 4.0])
     b = torch.tensor([10.0, 10.0, 10.0, 30.0])
@@ -69,9 +112,7 @@ def _random_rollout(steps: int = 8, n_envs: int = 4, seed: int = 0) -> Rollout:
     r.next_skills.copy_(z)
     r.arm_actions.copy_(torch.randn(r.arm_actions.shape, generator=g))
     r.gripper_actions.copy_(torch.randint(0, 2, r.gripper_actions.shape, generator=g).float())
-    r.reach.copy_(torch.rand(r.reach.shape, generator=g) * 50)
     r.unsafe.copy_(torch.rand(r.unsafe.shape, generator=g) < 0.2)
-    r.safety.copy_(-r.unsafe)
     r.truncated[-1] = 1.0
     return r
 

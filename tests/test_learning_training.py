@@ -16,6 +16,7 @@ from slim_core.learning.config import CriticSpec, get_config
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.runner import Budget, Trainer
 from slim_core.learning.skills import sample_skills
+from slim_core.rewards import reach_reward
 from slim_core.world import PandaWorld, WorldConfig
 
 TINY = dict(n_envs=4, rollout_steps=16, minibatches=2, phi_minibatches=2, epochs=2)
@@ -28,7 +29,7 @@ def reach_return(policy: SkillPolicy, seed: int = 123, n: int = 16, steps: int =
     obs, z, total = world.reset(seed), sample_skills(n, np.random.default_rng(seed)), 0.0
     for _ in range(steps):
         result = world.step(policy.act(obs, z))
-        total += float(result.reach_reward.mean())
+        total += float(reach_reward(result.final_obs).mean())
         obs = result.obs
     return total
 

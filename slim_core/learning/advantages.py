@@ -15,19 +15,23 @@ def generalized_advantages(
     dones: torch.Tensor,
     gamma: float,
     lam: float,
+    terminal_value: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """GAE(gamma, lambda) over a (T, N) rollout that may cross episode boundaries.
 
     ``values[t] = V(s_t)``, ``next_values[t] = V(s_{t+1})`` with s_{t+1} the true successor (the
-    final observation where an episode ended). A terminated episode has no future (no bootstrap); a
-    truncated one is bootstrapped from V(s_{t+1}). Either way the recursion stops at the boundary,
-    because row t+1 belongs to the next episode. Returns (advantages, returns = advantages + values).
+    final observation where an episode ended). A terminated episode is not bootstrapped from V: its
+    successor is worth ``terminal_value`` (``slim_core.rewards.terminal_value``: 0 for most terms,
+    the value of staying unsafe forever for safety); a truncated one is bootstrapped from V(s_{t+1}).
+    Either way the recursion stops at the boundary, because row t+1 belongs to the next episode.
+    Returns (advantages, returns = advantages + values).
     """
     advantages = torch.zeros_like(rewards)
     running = torch.zeros_like(rewards[0])
     for t in reversed(range(rewards.shape[0])):
-        # delta_t = r_t + gamma * V(s_{t+1}) * [not terminated] - V(s_t)
-        delta = rewards[t] + gamma * (1.0 - terminated[t]) * next_values[t] - values[t]
+        # delta_t = r_t + gamma * (V(s_{t+1}) if not terminated else terminal_value) - V(s_t)
+        successor = (1.0 - terminated[t]) * next_values[t] + terminated[t] * terminal_value
+        delta = rewards[t] + gamma * successor - values[t]
         # A_t = delta_t + gamma * lambda * A_{t+1} * [episode goes on]
         running = delta + gamma * lam * (1.0 - dones[t]) * running
         advantages[t] = running

@@ -21,19 +21,7 @@ from slim_core.learning.config import TrainConfig
 from slim_core.learning.networks import Actor, Critic, RunningNorm, StatePhi, VmfDiscriminator
 from slim_core.learning.skills import skill_log_prob
 from slim_core.learning.storage import Rollout
-
-
-# --- reward terms: one short, side-effect-free function each -----------------------------------
-
-def discovery_reward(phi: StatePhi, obs: torch.Tensor, next_obs: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """Eq. 5: r = (phi(s') - phi(s))^T z (one forward pass for both states)."""
-    phi_s, phi_next = phi(torch.cat([obs, next_obs])).chunk(2)
-    return ((phi_next - phi_s) * z).sum(-1)
-
-
-def diayn_reward(log_q: torch.Tensor, log_p: torch.Tensor) -> torch.Tensor:
-    """DIAYN: r = log q(z | s') - log p(z)."""
-    return log_q - log_p
+from slim_core.rewards import diayn_reward, discovery_reward, reach_reward, safety_reward, terminal_value
 
 
 def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
@@ -85,6 +73,7 @@ class MultiCriticPPO:
         self.obs_norm.update(rollout.obs)  # after the update: collection and update saw the same normalizer
         stats |= {f"rewards/{term}": float(r.mean()) for term, r in rewards.items()}
         stats["charts/safety_rate"] = float(1.0 - rollout.unsafe.mean())
+        stats["charts/object_off_table_rate"] = float(rollout.object_off_table.mean())
         return stats
 
     def update_skill_model(self, rollout: Rollout) -> dict[str, float]:
@@ -112,9 +101,9 @@ class MultiCriticPPO:
         terms: dict[str, torch.Tensor] = {}
         for term in self.config.reward_terms:
             if term == "reach":
-                terms[term] = rollout.reach
+                terms[term] = reach_reward(rollout.next_obs, self.config.reach_eps)
             elif term == "safety":
-                terms[term] = rollout.safety
+                terms[term] = safety_reward(rollout.training_unsafe)
             elif term == "discovery":
                 terms[term] = discovery_reward(self.phi, rollout.obs, rollout.next_obs, rollout.skills)
             elif term == "diayn":
@@ -124,14 +113,17 @@ class MultiCriticPPO:
         return terms
 
     @torch.no_grad()
-    def critic_rewards(self, rewards: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Each critic's reward: the sum of its terms (each scaled to unit running std for slim_nr)."""
+    def critic_rewards(self, rewards: dict[str, torch.Tensor]) -> dict[str, tuple[torch.Tensor, float]]:
+        """Each critic's reward, the sum of its terms (each scaled to unit running std for slim_nr),
+        and the value of a terminated episode's successor in the same units."""
         for term, scale in self.reward_scales.items():
             scale.update(rewards[term])
         out = {}
         for spec in self.config.critics:
-            scaled = [rewards[t] / self.reward_scales[t].std if spec.normalize_rewards else rewards[t] for t in spec.rewards]
-            out[spec.name] = torch.stack(scaled).sum(0)
+            scales = [float(self.reward_scales[t].std) if spec.normalize_rewards else 1.0 for t in spec.rewards]
+            reward = torch.stack([rewards[t] / scale for t, scale in zip(spec.rewards, scales)]).sum(0)
+            terminal = sum(terminal_value(t, self.config.gamma) / scale for t, scale in zip(spec.rewards, scales))
+            out[spec.name] = (reward, terminal)
         return out
 
     @torch.no_grad()
@@ -141,12 +133,12 @@ class MultiCriticPPO:
         """Lines 5-8: per critic, V_i(s, z), V_i(s', z'), GAE advantages and returns (T, N)."""
         obs_n, next_obs_n = self.obs_norm(rollout.obs), self.obs_norm(rollout.next_obs)
         advantages, returns, stats = {}, {}, {}
-        for name, reward in self.critic_rewards(rewards).items():
+        for name, (reward, terminal) in self.critic_rewards(rewards).items():
             critic = self.critics[name]
             values = critic.value(obs_n, rollout.skills)
             next_values = critic.value(next_obs_n, rollout.next_skills)
             advantages[name], returns[name] = generalized_advantages(
-                reward, values, next_values, rollout.terminated, rollout.dones, self.config.gamma, self.config.gae_lambda
+                reward, values, next_values, rollout.terminated, rollout.dones, self.config.gamma, self.config.gae_lambda, terminal
             )
             stats[f"values/{name}_explained_variance"] = explained_variance(values, returns[name])
             stats[f"values/{name}_return_mean"] = float(returns[name].mean())
@@ -157,7 +149,7 @@ class MultiCriticPPO:
         Lagrange multiplier lambda (dual ascent on mean cost - cost_limit) and divides by 1 + lambda."""
         weights = dict(zip(self.config.critic_names, self.config.weights))
         if self.config.safety_lagrangian:
-            cost = float(rollout.unsafe.mean())
+            cost = float(rollout.training_unsafe.mean())
             self.lagrange_multiplier = (self.lagrange_multiplier + self.config.lagrange_lr * (cost - self.config.cost_limit)).clamp(min=0.0)
             weights["safety"] = float(self.lagrange_multiplier)
         combined = combine_advantages(list(advantages.values()), [weights[name] for name in advantages])

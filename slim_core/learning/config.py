@@ -1,11 +1,11 @@
 """Every hyperparameter of skill learning in one typed dataclass, and the paper's variants as
 small named overrides of it.
 
-Reward terms (one short function each, see ``algorithm.py``):
+Reward terms (one short function each, in ``slim_core.rewards``):
 
-- ``reach``     r = 1 / (||ee_pos - target||^2 + eps)               (Eq. 4, computed by the world)
+- ``reach``     r = 1 / (||ee_pos - object_pos||^2 + reach_eps)     (Eq. 4)
 - ``discovery`` r = (phi(s') - phi(s))^T z                         (Eq. 5, LSD)
-- ``safety``    r = -I(s')                                         (Eq. 6, the world's unsafe flag)
+- ``safety``    r = -I_train(s'): the five constraints or a cube off the table (Eq. 6)
 - ``diayn``     r = log q(z | s') - log p(z)                       (DIAYN, vMF discriminator)
 
 A critic regresses the return of its own reward: the sum of its ``rewards`` terms, each divided
@@ -19,8 +19,7 @@ import json
 from dataclasses import dataclass
 
 from slim_core.layout import OBS
-
-REWARD_TERMS = ("reach", "discovery", "safety", "diayn")
+from slim_core.rewards import REACH_EPS, REWARD_TERMS
 
 
 @dataclass(frozen=True)
@@ -69,6 +68,10 @@ class TrainConfig:
     skill_segment_steps: int = 100
     """skill composition: a new skill every this many steps (2 skills per 200-step episode)"""
 
+    # --- rewards ---
+    reach_eps: float = REACH_EPS
+    """epsilon of Eq. 4: caps r_reach at 1 / eps; smaller values reward enclosing the cube more sharply"""
+
     # --- phi (LSD) and the DIAYN discriminator ---
     skill_input: tuple[str, ...] = OBS.names
     """observation fields phi / the discriminator see (the full state, as the paper's LSD baseline)"""
@@ -110,6 +113,8 @@ class TrainConfig:
             raise ValueError("one skill reward per configuration: discovery (LSD) or diayn")
         if self.safety_lagrangian and "safety" not in self.critic_names:
             raise ValueError("safety_lagrangian needs a critic named 'safety'")
+        if self.reach_eps <= 0:
+            raise ValueError("reach_eps must be positive")
         batch = self.n_envs * self.rollout_steps
         if batch % self.minibatches or batch % self.phi_minibatches:
             raise ValueError(f"batch {batch} must split evenly into minibatches")

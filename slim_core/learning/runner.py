@@ -28,7 +28,7 @@ from slim_core.learning.logger import RunLogger
 from slim_core.learning.policy import SkillPolicy
 from slim_core.learning.skills import SkillSchedule
 from slim_core.learning.storage import Rollout
-from slim_core.rewards import safety_reward
+from slim_core.rewards import reach_reward
 from slim_core.world import PandaWorld, WorldConfig
 
 
@@ -99,13 +99,12 @@ class Trainer:
                 arm_actions=arm,
                 gripper_actions=close,
                 log_probs=log_prob,
-                reach=torch.from_numpy(result.reach_reward).float(),
-                safety=torch.from_numpy(safety_reward(result.unsafe)).float(),
                 unsafe=torch.from_numpy(result.unsafe).float(),
+                object_off_table=torch.from_numpy(result.object_off_table).float(),
                 terminated=torch.from_numpy(result.terminated).float(),
                 truncated=torch.from_numpy(result.truncated).float(),
             )
-            self.episode_reach += result.reach_reward
+            self.episode_reach += reach_reward(result.final_obs, self.config.reach_eps)
             if done.any():
                 finished_reach.append(self.episode_reach[done].copy())
                 self.episode_reach[done] = 0.0

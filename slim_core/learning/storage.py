@@ -27,9 +27,8 @@ class Rollout:
     arm_actions: torch.Tensor  # (T, N, 6) unclipped Gaussian samples
     gripper_actions: torch.Tensor  # (T, N) 1 = close, 0 = open
     log_probs: torch.Tensor  # (T, N) log pi(a_t | s_t, z_t) at collection time
-    reach: torch.Tensor  # (T, N) r_reach of the transition (Eq. 4, from the world)
-    safety: torch.Tensor  # (T, N) r_safety = -I(s_{t+1}) (Eq. 6, slim_core.rewards.safety_reward)
-    unsafe: torch.Tensor  # (T, N) I(s_{t+1}) as 0/1
+    unsafe: torch.Tensor  # (T, N) the paper's I(s_{t+1}) (five constraints) as 0/1
+    object_off_table: torch.Tensor  # (T, N) 0/1: a cube left the table in this transition
     terminated: torch.Tensor  # (T, N) 0/1: the episode really ended (no bootstrap)
     truncated: torch.Tensor  # (T, N) 0/1: cut by the time limit (bootstrap from V(s_{t+1}))
 
@@ -48,6 +47,11 @@ class Rollout:
     @property
     def n_envs(self) -> int:
         return self.obs.shape[1]
+
+    @property
+    def training_unsafe(self) -> torch.Tensor:
+        """I_train(s_{t+1}) (``slim_core.rewards.training_unsafe``) as 0/1."""
+        return torch.maximum(self.unsafe, self.object_off_table)
 
     @property
     def dones(self) -> torch.Tensor:

@@ -31,6 +31,7 @@ from slim_core.layout import OBS
 from slim_core.recording import cdr, messages
 from slim_core.recording import topics as T
 from slim_core.recording.bag import BagWriter
+from slim_core.rewards import reach_reward, safety_reward
 
 Listener = Callable[[str, Mapping[str, Any], int], None]
 
@@ -102,7 +103,7 @@ class WorldRecorder:
         self.steps += 1
         e = self.env
         unsafe = bool(result.unsafe[e])
-        rewards = {"reach": float(result.reach_reward[e]), "safety": -float(unsafe)}
+        rewards = {"reach": float(reach_reward(result.final_obs[e])), "safety": float(safety_reward(unsafe))}
         if extra_rewards:
             rewards.update(extra_rewards)
         step = _Step(
