@@ -17,7 +17,6 @@ import numpy as np
 from mujoco import batch as mjbatch
 
 from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
-from slim_core.rewards import reach_reward
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
 from slim_core.world import model as panda
 from slim_core.world.osc import OscGains, cross, osc_torques, orientation_error, rotation_from_axis_angle
@@ -49,8 +48,6 @@ class WorldConfig:
     """tool rotation commanded by |a_arm_rot| = 1 in one control step (rad): 2 rad/s at 20 Hz."""
     gains: OscGains = field(default_factory=OscGains)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    reach_eps: float = 0.01
-    """epsilon of r_reach = 1 / (d^2 + eps): caps the reward at 1/eps."""
     cube_area_center: tuple[float, float] = (0.5, 0.0)
     """centre of the square where cubes start (m, world x, y)."""
     cube_area_size: float = 0.24
@@ -92,10 +89,8 @@ class StepResult:
 
     obs: np.ndarray
     """(N, 42) observation after the step; for worlds that were reset, the new episode's first."""
-    reach_reward: np.ndarray
-    """(N,) r_reach of the state the action led to."""
     unsafe: np.ndarray
-    """(N,) bool, I(s') of the state the action led to (r_safety = -unsafe)."""
+    """(N,) bool, the paper's I(s') (five constraints) of the state the action led to."""
     constraints: dict[str, np.ndarray]
     """constraint name -> (N,) bool, which constraints fired in that state."""
     terminated: np.ndarray
@@ -252,7 +247,6 @@ class PandaWorld:
         truncated = (self._episode_step >= cfg.episode_steps) & ~terminated
         result = StepResult(
             obs=final_obs,
-            reach_reward=reach_reward(OBS.get(final_obs, "ee_pos"), OBS.get(final_obs, "object_pos"), cfg.reach_eps),
             unsafe=indicator(constraints),
             constraints=constraints,
             terminated=terminated,
@@ -326,6 +320,35 @@ class PandaWorld:
         for k, (qadr, vadr) in enumerate(zip(self._cube_qpos, self._cube_dof)):
             self._qpos[np.ix_(ids, qadr + np.arange(7))] = poses[:, k]
             self._qvel[np.ix_(ids, vadr + np.arange(6))] = 0.0
+        self._batch.forward(ids, stage=_STAGE_VEL)
+
+    def set_observed_state(self, ids: np.ndarray, obs: np.ndarray) -> None:
+        """Place the worlds ``ids`` in the state that (len(ids), 42) observations describe.
+
+        Arm joints and velocities as observed, each finger at half the opening, the active
+        cube at its observed pose and velocity; the finger servos hold the fingers where they
+        are. For models of the robot that start from what a sensor reports (the safety
+        monitor's twin); cubes other than the active one keep their poses.
+        """
+        ids = np.asarray(ids, dtype=np.int64)
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape != (len(ids), OBS_DIM) or not np.all(np.isfinite(obs)):
+            raise ValueError(f"observations must be finite with shape {(len(ids), OBS_DIM)}, got {obs.shape}")
+        joint_pos, joint_vel = OBS.get(obs, "joint_pos"), OBS.get(obs, "joint_vel")
+        self._qpos[np.ix_(ids, self._arm_qpos)] = joint_pos[:, :7]
+        self._qvel[np.ix_(ids, self._arm_dof)] = joint_vel[:, :7]
+        self._qpos[np.ix_(ids, self._finger_qpos)] = joint_pos[:, 7:] / 2
+        self._qvel[np.ix_(ids, self._finger_dof)] = joint_vel[:, 7:] / 2
+        self._ctrl[np.ix_(ids, self._finger_actuators)] = joint_pos[:, 7:] / 2
+        cube_q, cube_v = self._cube_qpos[self._active[ids]], self._cube_dof[self._active[ids]]
+        quat = OBS.get(obs, "object_quat") / np.linalg.norm(OBS.get(obs, "object_quat"), axis=-1, keepdims=True)
+        self._qpos[ids[:, None], cube_q[:, None] + np.arange(3)] = OBS.get(obs, "object_pos")
+        self._qpos[ids[:, None], cube_q[:, None] + np.arange(3, 7)] = quat
+        self._qvel[ids[:, None], cube_v[:, None] + np.arange(3)] = OBS.get(obs, "object_linvel")
+        # The observation gives the cube's angular velocity in the world frame; MuJoCo wants its own.
+        body_angvel = np.einsum("nji,nj->ni", quat_to_mat(quat), OBS.get(obs, "object_angvel"))
+        self._qvel[ids[:, None], cube_v[:, None] + np.arange(3, 6)] = body_angvel
+        self._episode_step[ids] = 0
         self._batch.forward(ids, stage=_STAGE_VEL)
 
     def joint_positions(self) -> np.ndarray:
