@@ -1,5 +1,10 @@
 """Scalars of every iteration to CSV (``metrics.csv``) and TensorBoard (``tb/``), grouped by
-prefix: ``rewards/``, ``charts/``, ``losses/``, ``values/``, ``perf/``."""
+prefix: ``rewards/``, ``charts/``, ``losses/``, ``values/``, ``perf/``.
+
+Every key ever logged is a column: a key that first appears in a later iteration (an episode
+statistic once the first episode ends, an evaluation every few minutes) widens the header, and
+the rows written before it get an empty cell there.
+"""
 
 from __future__ import annotations
 
@@ -15,21 +20,34 @@ class RunLogger:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self.csv_path = self.out_dir / "metrics.csv"
         self.writer = SummaryWriter(str(self.out_dir / "tb"))
-        self._columns: list[str] | None = None
+        self._columns: list[str] = []
         if self.csv_path.is_file() and self.csv_path.stat().st_size:  # resumed run: keep appending
             with open(self.csv_path, newline="") as f:
                 self._columns = next(csv.reader(f))
 
     def log(self, step: int, scalars: dict[str, float]) -> None:
         row = {"env_steps": step, **scalars}
-        if self._columns is None:
-            self._columns = list(row)
-            with open(self.csv_path, "w", newline="") as f:
-                csv.writer(f).writerow(self._columns)
+        new = [key for key in row if key not in self._columns]
+        if new:
+            self._widen(self._columns + new)
         with open(self.csv_path, "a", newline="") as f:
-            csv.writer(f).writerow([row.get(c, "") for c in self._columns])
+            csv.DictWriter(f, self._columns, restval="").writerow(row)
         for key, value in scalars.items():
             self.writer.add_scalar(key, value, step)
+
+    def _widen(self, columns: list[str]) -> None:
+        """Rewrite the CSV under a wider header (rare: only when a new key appears)."""
+        rows = []
+        if self._columns and self.csv_path.is_file():
+            with open(self.csv_path, newline="") as f:
+                rows = list(csv.DictReader(f))
+        tmp = self.csv_path.with_suffix(".csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, columns, restval="")
+            writer.writeheader()
+            writer.writerows(rows)
+        tmp.replace(self.csv_path)
+        self._columns = columns
 
     def close(self) -> None:
         self.writer.close()
