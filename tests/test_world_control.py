@@ -3,6 +3,7 @@
 import mujoco
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from slim_core.layout import OBS
 from slim_core.world import PandaWorld, WorldConfig
@@ -28,6 +29,21 @@ def test_held_x_delta_moves_tool_along_x(world):
     commanded = 8 * world.config.max_delta_pos  # 0.24 m
     assert moved[0] == pytest.approx(commanded, rel=0.2)
     assert np.linalg.norm(moved[1:]) < 0.1 * moved[0]  # small off-axis drift
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_held_position_delta_moves_the_tool_by_that_delta_each_step(world, axis):
+    action = np.zeros(7)
+    action[axis], action[6] = -1.0, -1.0  # 3 cm per step toward the base / right / table
+    positions = [OBS.get(_hold(world, action, 1).obs, "ee_pos")[0] for _ in range(6)]
+    per_step = np.linalg.norm(np.diff(positions, axis=0), axis=1)[2:]  # after 2 steps of acceleration
+    assert per_step == pytest.approx(world.config.max_delta_pos, rel=0.03)  # was 34.6 mm: +15 %
+
+
+def test_held_rotation_delta_turns_the_tool_by_that_angle_each_step(world):
+    rotations = [Rotation.from_quat(OBS.get(_hold(world, [0, 0, 0, 0, 0, 1, -1], 1).obs, "ee_quat")[0], scalar_first=True) for _ in range(6)]
+    per_step = [(b * a.inv()).magnitude() for a, b in zip(rotations[2:], rotations[3:])]
+    assert per_step == pytest.approx([world.config.max_delta_rot] * 3, rel=0.03)
 
 
 def test_rotation_delta_rotates_tool_about_world_z(world):
@@ -105,8 +121,8 @@ def test_osc_decouples_the_task_and_keeps_posture_in_the_null_space():
     task_acc = lambda tau: np.einsum("nij,nj->ni", jac @ np.linalg.inv(mass), tau)  # noqa: E731  xdd = J M^-1 tau at rest
 
     # Posture alone (no pose error): the tool does not accelerate.
-    tau = osc_torques(jac, mass, q, np.zeros((4, 7)), zeros6, zeros6, posture=q + 0.3, gains=gains)
+    tau = osc_torques(jac, mass, q, np.zeros((4, 7)), zeros6, zeros6, posture=q + 0.3, damping=np.full(7, 0.5), gains=gains)
     assert np.abs(tau).max() > 0.1 and np.abs(task_acc(tau)).max() < 1e-9
     # Pose error alone (posture met): unit-mass task dynamics, xdd = Kp e.
-    tau = osc_torques(jac, mass, q, np.zeros((4, 7)), error, zeros6, posture=q, gains=gains)
+    tau = osc_torques(jac, mass, q, np.zeros((4, 7)), error, zeros6, posture=q, damping=np.full(7, 0.5), gains=gains)
     assert np.allclose(task_acc(tau), error * [100, 100, 100, 50, 50, 50])

@@ -5,11 +5,14 @@ matrix M (7x7) and task-space inertia Lambda = (J M^-1 J^T)^-1:
 
     F   = Lambda (Kp e + Kd (v_ref - J qdot))             task-space PD on the pose error e
     tau = J^T F + (I - J^T Jbar^T) M (Kp_n (q0 - q) - Kd_n qdot)   + posture in the null space
+          + D qdot                                         cancels the joints' viscous damping
 
 with Jbar = M^-1 J^T Lambda, the dynamically consistent inverse, so the posture term
-never disturbs the tool. The reference twist v_ref is the commanded delta spread over
-the control step, so a held action moves the tool by that delta each step instead of
-lagging behind a goal that a pure PD would chase. Gravity is compensated by MuJoCo itself (body ``gravcomp``).
+never disturbs the tool. The caller moves the goal along a reference ramp at the
+constant twist v_ref (the commanded delta spread over the control step), so the tool
+tracks the ramp instead of lagging behind a goal that a pure PD would chase, and a held
+action moves the tool by its delta each step (within 3 %, tested). Gravity is
+compensated by MuJoCo itself (body ``gravcomp``).
 """
 
 from __future__ import annotations
@@ -65,9 +68,11 @@ def osc_torques(
     pose_error: np.ndarray,
     reference_twist: np.ndarray,
     posture: np.ndarray,
+    damping: np.ndarray,
     gains: OscGains,
 ) -> np.ndarray:
-    """Joint torques (N, 7) from J (N,6,7), M (N,7,7), q, qdot (N,7), pose error and reference twist (N,6)."""
+    """Joint torques (N, 7) from J (N,6,7), M (N,7,7), q, qdot (N,7), pose error and reference twist (N,6),
+    the posture q0 (7,) and the joints' viscous damping D (7,)."""
     kp = np.array([gains.position] * 3 + [gains.orientation] * 3)
     kd = 2.0 * np.sqrt(kp)
     jt = jacobian.transpose(0, 2, 1)
@@ -79,7 +84,7 @@ def osc_torques(
     tau_posture = np.einsum("nij,nj->ni", mass, posture_acc)
     # (I - J^T Jbar^T) tau_posture without forming the projector: Jbar^T tau = Lambda J M^-1 tau.
     jbar_t_tau = np.einsum("nij,nj->ni", lam, np.einsum("nji,nj->ni", minv_jt, tau_posture))
-    return np.einsum("nij,nj->ni", jt, force - jbar_t_tau) + tau_posture
+    return np.einsum("nij,nj->ni", jt, force - jbar_t_tau) + tau_posture + damping * qvel
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -139,6 +139,7 @@ class PandaWorld:
         self._arm_jnt = np.array([jid(j) for j in panda.ARM_JOINTS])
         self._arm_qpos = m.jnt_qposadr[self._arm_jnt]
         self._arm_dof = m.jnt_dofadr[self._arm_jnt]
+        self._arm_damping = m.dof_damping[self._arm_dof].copy()
         fingers = np.array([jid(j) for j in panda.FINGER_JOINTS])
         self._finger_qpos = m.jnt_qposadr[fingers]
         self._finger_dof = m.jnt_dofadr[fingers]
@@ -224,16 +225,21 @@ class PandaWorld:
         """
         actions = self._validated(actions)
         cfg = self.config
-        # Goal pose for this control step: current pose moved by the scaled delta.
+        # Reference for this control step: from the current pose to the pose moved by the scaled
+        # delta, at constant twist. Each torque update aims at where the reference is when the
+        # update starts, so the tool tracks the ramp and ends the step moved by the delta
+        # (aiming at the step's end pose instead overshoots a held action by ~15 %).
         pos, rot = self._tcp_pose()
         delta = np.concatenate([cfg.max_delta_pos * actions[:, ACTION["arm_pos"]], cfg.max_delta_rot * actions[:, ACTION["arm_rot"]]], axis=1)
-        goal_pos = pos + delta[:, :3]
-        goal_rot = rotation_from_axis_angle(delta[:, 3:]) @ rot
+        updates = cfg.substeps_per_control // cfg.osc_substeps
         reference_twist = delta / cfg.control_dt
+        rotation_per_update = rotation_from_axis_angle(delta[:, 3:] / updates)
+        goal_rot = rot
         self._gripper_target = np.where(actions[:, ACTION["gripper"]][:, 0] > 0.0, 0.0, panda.FINGER_STROKE)
         finger_step = panda.FINGER_SPEED * cfg.osc_substeps * cfg.physics_dt
-        for _ in range(cfg.substeps_per_control // cfg.osc_substeps):
-            self._apply_osc(goal_pos, goal_rot, reference_twist)
+        for k in range(updates):
+            self._apply_osc(pos + delta[:, :3] * (k / updates), goal_rot, reference_twist)
+            goal_rot = rotation_per_update @ goal_rot
             fingers = self._ctrl[:, self._finger_actuators]
             fingers += np.clip(self._gripper_target[:, None] - fingers, -finger_step, finger_step)
             self._ctrl[:, self._finger_actuators] = fingers
@@ -415,6 +421,7 @@ class PandaWorld:
             pose_error=error,
             reference_twist=reference_twist,
             posture=panda.READY_POSE,
+            damping=self._arm_damping,
             gains=self.config.gains,
         )
         self._ctrl[:, self._arm_actuators] = np.clip(tau, -panda.JOINT_TORQUE_MAX, panda.JOINT_TORQUE_MAX)
