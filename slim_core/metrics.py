@@ -142,3 +142,62 @@ def table_row(runs: list[dict[str, float]]) -> dict[str, float]:
         "points_success_std": float(column("points_success").std()),
         "safety_rate": float(100.0 * column("safety_rate").mean()),
     }
+
+
+# --- what the skills do with the cube (beside coverage; issue "skills worth composing") ---------
+
+LIFT_HEIGHT = 0.05
+"""a skill lifts when the cube rises this far above its resting height at some step (m)."""
+GRASP_OPENING = (0.045, 0.072)
+"""finger opening (m) of fingers closed on the 5 cm cube: between a face grasp and a diagonal one."""
+GRASP_REACH = 0.025
+"""the tool centre point within this of the cube's centre (m): the cube sits between the pads."""
+GRASP_STEPS = 3
+"""consecutive steps the grasp must hold (a closing gripper sweeps through the opening range)."""
+MOVED = 0.05
+"""a final horizontal displacement above this (m) counts toward the direction spread."""
+DIRECTION_SECTORS = 8
+
+
+def lifted(object_positions: np.ndarray, height: float = LIFT_HEIGHT) -> np.ndarray:
+    """(K,) bool: the cube of each trajectory (K, T + 1, 3) rose ``height`` above its start height."""
+    z = np.asarray(object_positions)[..., 2]
+    return (z.max(axis=-1) - z[..., 0]) >= height
+
+
+def grasped(ee_positions: np.ndarray, object_positions: np.ndarray, gripper_opening: np.ndarray) -> np.ndarray:
+    """(K,) bool: at some point the cube was held between the fingers for ``GRASP_STEPS`` steps:
+    the fingers stopped on it (opening within ``GRASP_OPENING``) with the tool centre at its centre."""
+    near = np.linalg.norm(np.asarray(ee_positions) - np.asarray(object_positions), axis=-1) < GRASP_REACH
+    opening = np.asarray(gripper_opening)
+    held = near & (opening >= GRASP_OPENING[0]) & (opening <= GRASP_OPENING[1])
+    run = np.zeros(held.shape[0], dtype=np.int64)
+    longest = np.zeros(held.shape[0], dtype=np.int64)
+    for t in range(held.shape[1]):
+        run = np.where(held[:, t], run + 1, 0)
+        longest = np.maximum(longest, run)
+    return longest >= GRASP_STEPS
+
+
+def displacement_directions(object_positions: np.ndarray, moved: float = MOVED, sectors: int = DIRECTION_SECTORS) -> dict:
+    """How the final displacements spread over directions.
+
+    Returns the mean 3-D displacement (start to end, m), the sector counts of the trajectories
+    that moved more than ``moved`` horizontally (sector k covers azimuths [-pi + k 2pi/s, ...)),
+    and ``evenness``: the counts' entropy over log(sectors), 1 for an even spread, 0 for a single
+    direction (and 0 when nothing moved that far).
+    """
+    p = np.asarray(object_positions, dtype=np.float64)
+    delta = p[:, -1] - p[:, 0]
+    horizontal = delta[:, :2]
+    far = np.linalg.norm(horizontal, axis=1) > moved
+    azimuth = np.arctan2(horizontal[far, 1], horizontal[far, 0])
+    counts = np.bincount(np.minimum(((azimuth + np.pi) / (2 * np.pi) * sectors).astype(int), sectors - 1), minlength=sectors)
+    share = counts[counts > 0] / max(1, counts.sum())
+    evenness = float(-(share * np.log(share)).sum() / np.log(sectors)) if counts.sum() else 0.0
+    return {
+        "mean_displacement_m": float(np.linalg.norm(delta, axis=1).mean()),
+        "moved_fraction": float(far.mean()),
+        "direction_sectors": counts.tolist(),
+        "direction_evenness": evenness,
+    }

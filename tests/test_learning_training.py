@@ -160,8 +160,57 @@ def test_skill_rollout_shapes_start_states_and_alive_mask():
     manual = SkillRollout(
         skills=np.zeros((2, 6)),
         object_positions=np.tile([0.3, 0.0, 0.3], (2, 3, 1)),  # one cell of the box
+        ee_positions=np.zeros((2, 3, 3)),
+        gripper_opening=np.full((2, 3), 0.08),
         unsafe=np.array([[True, False], [False, True]]),
         alive=np.array([[True, True], [True, False]]),
     )
     assert manual.safety_ratio == pytest.approx(2 / 3)  # counted states: unsafe, safe, safe
     assert manual.coverage == 1
+
+
+def test_lift_grasp_and_direction_metrics_on_hand_made_paths():
+    from slim_core import metrics
+
+    t = np.linspace(0, 1, 11)[:, None]
+    start = np.array([0.5, 0.0, 0.025])
+    # Skill 0: pushed 10 cm along +x on the table. Skill 1: lifted 6 cm and carried 10 cm along -y.
+    # Skill 2: never moves. Skill 3: pushed 8 cm along -x, rising only 4 cm (no lift).
+    paths = np.stack([
+        start + t * [0.10, 0.0, 0.0],
+        start + np.concatenate([np.zeros_like(t), -0.10 * t, 0.06 * np.sin(np.pi * t) + 0.0], axis=1),
+        np.tile(start, (11, 1)),
+        start + t * [-0.08, 0.0, 0.04],
+    ])
+    np.testing.assert_array_equal(metrics.lifted(paths), [False, True, False, False])
+    ee = paths.copy()
+    ee[0] += [-0.04, 0, 0]  # pushing from behind: the tool is 4 cm from the centre, not a grasp
+    opening = np.full((4, 11), 0.08)
+    opening[0] = 0.05
+    opening[1, 2:6] = 0.051  # fingers on the cube for 4 steps while the tool is at its centre
+    opening[3, 5:7] = 0.05  # only 2 steps: a closing sweep, not a grasp
+    np.testing.assert_array_equal(metrics.grasped(ee, paths, opening), [False, True, False, False])
+    spread = metrics.displacement_directions(paths)
+    # Moved > 5 cm horizontally: +x (azimuth 0: sector 4), -y (-pi/2: sector 2), -x (pi: sector 7).
+    assert spread["direction_sectors"] == [0, 0, 1, 0, 1, 0, 0, 1]
+    assert spread["moved_fraction"] == 0.75
+    assert spread["direction_evenness"] == pytest.approx(np.log(3) / np.log(8))
+    assert spread["mean_displacement_m"] == pytest.approx((0.10 + 0.10 + 0.0 + np.hypot(0.08, 0.04)) / 4)
+    # All one way: evenness 0.
+    assert metrics.displacement_directions(paths[[0, 0]])["direction_evenness"] == 0.0
+
+
+def test_policy_file_carries_phi_for_lsd_configs_and_none_otherwise(tmp_path):
+    trainer = Trainer(get_config("slim", **TINY, skill_input=("object_pos", "object_quat")), tmp_path / "slim", seed=0, threads=1)
+    path = trainer.policy().save(tmp_path / "slim.pt")
+    loaded = SkillPolicy.load(path)
+    obs = trainer.world.reset(3)
+    np.testing.assert_allclose(loaded.phi(obs), trainer.policy().phi(obs), rtol=0, atol=0)
+    moved = obs.copy()
+    moved[:, 0:16] += 0.3  # the arm moves; phi sees only the cube
+    np.testing.assert_allclose(loaded.phi(moved), loaded.phi(obs), rtol=0, atol=1e-7)
+    with pytest.raises(ValueError, match="phi expects"):
+        loaded.phi(obs[:, :10])
+    assert load_checkpoint(path)["phi"]  # weights_only file
+    diayn = Trainer(get_config("diayn", **TINY), tmp_path / "diayn", seed=0, threads=1)
+    assert SkillPolicy.load(diayn.policy().save(tmp_path / "diayn.pt")).phi is None

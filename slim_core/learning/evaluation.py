@@ -24,6 +24,8 @@ from slim_core.world import PandaWorld, WorldConfig
 class SkillRollout:
     skills: np.ndarray  # (K, 6)
     object_positions: np.ndarray  # (K, T + 1, 3), frozen after an early end
+    ee_positions: np.ndarray  # (K, T + 1, 3) tool centre point, frozen likewise
+    gripper_opening: np.ndarray  # (K, T + 1) finger opening (m), frozen likewise
     unsafe: np.ndarray  # (K, T) bool, I(s_t) of states t = 1..T
     alive: np.ndarray  # (K, T) bool, the state belongs to the skill's episode
 
@@ -34,6 +36,14 @@ class SkillRollout:
     @property
     def safety_ratio(self) -> float:
         return metrics.safety_ratio(self.unsafe[self.alive])
+
+    def behaviour(self) -> dict:
+        """What the skills did with the cube: lifts, grasps, displacement and its directions."""
+        return {
+            "lift_fraction": float(metrics.lifted(self.object_positions).mean()),
+            "grasp_fraction": float(metrics.grasped(self.ee_positions, self.object_positions, self.gripper_opening).mean()),
+            **metrics.displacement_directions(self.object_positions),
+        }
 
 
 def rollout_skills(
@@ -52,8 +62,9 @@ def rollout_skills(
     skills = sample_skills(n_skills, rng, kappa)
     world = PandaWorld(WorldConfig(episode_steps=steps), n_envs=n_skills, seed=seed, n_threads=threads)
     obs = world.reset(seed)
-    positions = np.empty((n_skills, steps + 1, 3))
-    positions[:, 0] = OBS.get(obs, "object_pos")
+    # Per step: cube position, tool position, finger opening (frozen once the episode ended).
+    tracked = np.empty((n_skills, steps + 1, 7))
+    tracked[:, 0] = _tracked(obs)
     unsafe = np.zeros((n_skills, steps), dtype=bool)
     alive = np.zeros((n_skills, steps), dtype=bool)
     running = np.ones(n_skills, dtype=bool)
@@ -61,26 +72,34 @@ def rollout_skills(
         result = world.step(policy.act(obs, skills, deterministic=deterministic))
         alive[:, t] = running
         unsafe[:, t] = result.unsafe
-        positions[:, t + 1] = np.where(running[:, None], OBS.get(result.final_obs, "object_pos"), positions[:, t])
+        tracked[:, t + 1] = np.where(running[:, None], _tracked(result.final_obs), tracked[:, t])
         running &= ~(result.terminated | result.truncated)
         obs = result.obs
     world.close()
-    return SkillRollout(skills, positions, unsafe, alive)
+    return SkillRollout(skills, tracked[..., :3], tracked[..., 3:6], tracked[..., 6], unsafe, alive)
+
+
+def _tracked(obs: np.ndarray) -> np.ndarray:
+    """(N, 7): cube position, tool position and finger opening of observations (N, 42)."""
+    return np.concatenate([OBS.get(obs, "object_pos"), OBS.get(obs, "ee_pos"), OBS.get(obs, "joint_pos")[:, 7:8]], axis=1)
 
 
 def evaluate_skills(
     policy: SkillPolicy, n_skills: int = 100, steps: int = 200, seeds: tuple[int, ...] = (0, 1, 2, 3), threads: int = 2, progress: bool = True
 ) -> tuple[dict, SkillRollout]:
-    """Coverage and safety ratio per seed with mean and std; also the first seed's rollout (for plots)."""
+    """Coverage, safety ratio and the cube behaviour (lift and grasp fractions, displacement,
+    direction spread) per seed with mean and std; also the first seed's rollout (for plots)."""
     from tqdm import tqdm
 
-    coverages, safeties, first = [], [], None
+    coverages, safeties, behaviours, first = [], [], [], None
     for seed in tqdm(seeds, desc="eval seeds", disable=not progress):
         rollout = rollout_skills(policy, n_skills, steps, seed, threads)
         if first is None:
             first = rollout
         coverages.append(rollout.coverage)
         safeties.append(rollout.safety_ratio)
+        behaviours.append(rollout.behaviour())
+    per_seed = {key: [b[key] for b in behaviours] for key in behaviours[0]}
     summary = {
         "policy": policy.description,
         "n_skills": n_skills,
@@ -94,6 +113,13 @@ def evaluate_skills(
         "safety_ratio_mean": float(np.mean(safeties)),
         "safety_ratio_std": float(np.std(safeties)),
     }
+    for key, values in per_seed.items():
+        if key == "direction_sectors":
+            summary[key] = np.sum(values, axis=0).tolist()  # summed over seeds
+            continue
+        summary[key] = values
+        summary[f"{key}_mean"] = float(np.mean(values))
+        summary[f"{key}_std"] = float(np.std(values))
     return summary, first
 
 

@@ -1,8 +1,9 @@
 """The public face of a trained skill policy: ``SkillPolicy`` maps (observation, skill) to actions.
 
 Used by the ROS skill executor and ``slim demo``. A policy file holds only what acting needs (the
-actor, the observation normalizer, the config as JSON and a description), far smaller than a
-training checkpoint; ``SkillPolicy.load`` reads either.
+actor, the observation normalizer, the config as JSON and a description) and the skill
+representation phi where the configuration learns one (LSD discovery: the zero-shot goal
+selector needs it), far smaller than a training checkpoint; ``SkillPolicy.load`` reads either.
 """
 
 from __future__ import annotations
@@ -12,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from slim_core.layout import ACTION_DIM, OBS_DIM
+from slim_core.layout import ACTION_DIM, OBS, OBS_DIM
 from slim_core.learning.checkpoint import load_checkpoint, save_checkpoint
 from slim_core.learning.config import TrainConfig, get_config
-from slim_core.learning.networks import Actor, RunningNorm
+from slim_core.learning.networks import Actor, RunningNorm, StatePhi
 from slim_core.learning.skills import SKILL_DIM
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -26,14 +27,30 @@ def default_policy_path() -> Path:
     return REPO_ROOT / "policies" / "slim" / "policy.pt"
 
 
-class SkillPolicy:
-    """pi(a | s, z) for acting: numpy in, numpy out, no gradients."""
+class SkillEmbedding:
+    """phi of a skill policy as a numpy map: raw observations (N, 42) -> (N, 6), 1-Lipschitz."""
 
-    def __init__(self, actor: Actor, obs_norm: RunningNorm, config: TrainConfig, description: str) -> None:
+    def __init__(self, module: StatePhi) -> None:
+        self.module = module
+
+    @torch.no_grad()
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
+            raise ValueError(f"phi expects observations (N, {OBS_DIM}), got {obs.shape}")
+        return self.module(torch.from_numpy(obs)).double().numpy()
+
+
+class SkillPolicy:
+    """pi(a | s, z) for acting: numpy in, numpy out, no gradients. ``phi`` is the policy's skill
+    representation (a ``SkillEmbedding``), or None where the configuration learns none."""
+
+    def __init__(self, actor: Actor, obs_norm: RunningNorm, config: TrainConfig, description: str, phi: StatePhi | None = None) -> None:
         self.actor = actor
         self.obs_norm = obs_norm
         self.config = config
         self.description = description
+        self.phi = SkillEmbedding(phi) if phi is not None else None
 
     @classmethod
     def untrained(cls, seed: int = 0, config: str = "slim") -> "SkillPolicy":
@@ -54,15 +71,22 @@ class SkillPolicy:
         actor.load_state_dict(state["actor"])
         obs_norm = RunningNorm(OBS_DIM)
         obs_norm.load_state_dict(state["obs_norm"])
-        return cls(actor, obs_norm, config, state["description"])
+        phi = None
+        if "phi" in state:
+            phi = StatePhi(torch.as_tensor(OBS.indices(list(config.skill_input))), config.phi_hidden)
+            phi.load_state_dict(state["phi"])
+        return cls(actor, obs_norm, config, state["description"], phi)
 
     def state_dict(self) -> dict:
-        return {
+        state = {
             "actor": self.actor.state_dict(),
             "obs_norm": self.obs_norm.state_dict(),
             "config": self.config.to_json(),
             "description": self.description,
         }
+        if self.phi is not None:
+            state["phi"] = self.phi.module.state_dict()
+        return state
 
     def save(self, path: str | Path) -> Path:
         return save_checkpoint(self.state_dict(), path)

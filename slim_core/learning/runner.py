@@ -173,7 +173,7 @@ class Trainer:
 
     def policy(self) -> SkillPolicy:
         description = f"{self.config.name} policy, {self.env_steps} env steps ({self.wall_seconds / 60:.1f} min), seed {self.seed}"
-        return SkillPolicy(self.algorithm.actor, self.algorithm.obs_norm, self.config, description)
+        return SkillPolicy(self.algorithm.actor, self.algorithm.obs_norm, self.config, description, self.algorithm.phi)
 
     def state_dict(self) -> dict:
         return {
