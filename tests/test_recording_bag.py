@@ -63,7 +63,7 @@ def sample_messages(stamp_ns: int = 1_234_567_890_123) -> dict[str, dict]:
         T.ARM_COMMAND: messages.arm_command(stamp_ns, rng.uniform(-1.5, 1.5, 7)),  # clipped to [-1, 1]
         T.SAFETY: messages.safety(stamp_ns, {"joint_position": False, "workspace": True}, True),
         T.REWARDS: messages.rewards({"reach": 12.5, "safety": -1.0}),
-        T.GOAL: messages.point_stamped(stamp_ns, [0.6, 0.1, 0.1]),
+        T.GOAL: messages.pose_stamped(stamp_ns, [0.6, 0.1, 0.1], messages.IDENTITY_QUAT),
         T.WAYPOINTS: messages.path(stamp_ns, rng.normal(size=(5, 3))),
         T.CLOCK: messages.clock(stamp_ns),
     }
@@ -120,7 +120,7 @@ def test_bag_reads_back_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
         assert {c.topic: c.msgtype for c in reader.connections} == {n: t.msgtype for n, t in T.TOPICS.items()}
         assert reader.duration == 49 * 50_000_000 + 1  # rosbags counts the end inclusively
         qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
-        assert qos[T.GOAL].durability.name == "TRANSIENT_LOCAL" and qos[T.JOINT_STATES].depth == 10
+        assert qos[T.SKILL].durability.name == "TRANSIENT_LOCAL" and qos[T.JOINT_STATES].depth == 10
 
     with (bag_path / "run_0.mcap").open("rb") as stream:  # mcap_ros2 decodes with the embedded schemas
         decoded = list(make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages())
@@ -246,13 +246,13 @@ def test_missing_topic_and_schema_mismatch_are_named(tmp_path: Path) -> None:
     with pytest.raises(BagError, match=r"no messages on /slim/observation \(topics present: /clock\)"):
         BagReader(tmp_path / "clock_only").require([T.CLOCK, T.OBSERVATION])
 
-    # A bag whose PointStamped schema says float32 z: the reader refuses it, naming topic and type.
+    # A bag whose PoseStamped schema says float32 z for its Point: the reader refuses it, naming topic and type.
     path = tmp_path / "mismatch.mcap"
-    text = (Path(__file__).parents[1] / "msgs_schemas/geometry_msgs/msg/PointStamped.ros2msg").read_text()
+    text = (Path(__file__).parents[1] / "msgs_schemas/geometry_msgs/msg/PoseStamped.ros2msg").read_text()
     with path.open("wb") as stream:
         writer = Writer(stream)
         writer.start(profile="ros2", library="test")
-        schema = writer.register_schema("geometry_msgs/msg/PointStamped", "ros2msg", text.replace("float64 z", "float32 z").encode())
+        schema = writer.register_schema("geometry_msgs/msg/PoseStamped", "ros2msg", text.replace("float64 z", "float32 z", 1).encode())
         channel = writer.register_channel(T.GOAL, "cdr", schema)
         writer.add_message(channel, log_time=0, data=b"\x00\x01\x00\x00", publish_time=0)
         writer.finish()

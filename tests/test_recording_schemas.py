@@ -49,7 +49,7 @@ def test_stored_schemas_and_topic_table_are_up_to_date(tmp_path) -> None:
 
 
 def test_check_schema_names_the_differing_field() -> None:
-    text = schemas.schema_text("geometry_msgs/msg/PointStamped").replace("float64 z", "float32 z")
+    text = schemas.schema_text("geometry_msgs/msg/PoseStamped").replace("float64 z", "float32 z", 1)  # the Point's z
     with pytest.raises(schemas.SchemaError, match="geometry_msgs/msg/Point"):
-        schemas.check_schema(text, "geometry_msgs/msg/PointStamped")
-    schemas.check_schema(schemas.schema_text("geometry_msgs/msg/PointStamped"), "geometry_msgs/msg/PointStamped")
+        schemas.check_schema(text, "geometry_msgs/msg/PoseStamped")
+    schemas.check_schema(schemas.schema_text("geometry_msgs/msg/PoseStamped"), "geometry_msgs/msg/PoseStamped")

@@ -77,7 +77,7 @@ def arrays_from_bag(bag: BagReader) -> RunArrays:
         waypoints = np.array([messages.point_to_array(p.pose.position) for p in path.poses])
         goals = bag.decoded(T.GOAL)
         goal_stamps = np.array([stamp for stamp, _ in goals], dtype=np.int64)
-        goal_index = np.array([_waypoint_of(messages.point_to_array(msg.point), waypoints, bag) for _, msg in goals])
+        goal_index = np.array([_waypoint_of(messages.point_to_array(msg.pose.position), waypoints, bag) for _, msg in goals])
         current = np.searchsorted(goal_stamps, stamps, side="left") - 1  # a goal published at s drives the steps after s
         if np.any(current < 0):
             raise BagError(f"{bag.mcap_path}: steps recorded before the first {T.GOAL} message")

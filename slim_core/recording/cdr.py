@@ -149,11 +149,6 @@ def _pose_array(msg: Mapping[str, Any], w: CdrWriter) -> None:
         w.pose(pose)
 
 
-def _point_stamped(msg: Mapping[str, Any], w: CdrWriter) -> None:
-    w.header(msg["header"])
-    w.point(msg["point"])
-
-
 def _path(msg: Mapping[str, Any], w: CdrWriter) -> None:
     w.header(msg["header"])
     w.u32(len(msg["poses"]))
@@ -238,7 +233,6 @@ ENCODERS: dict[str, Callable[[Mapping[str, Any], CdrWriter], None]] = {
     "sensor_msgs/msg/JointState": _joint_state,
     "geometry_msgs/msg/PoseStamped": _pose_stamped,
     "geometry_msgs/msg/PoseArray": _pose_array,
-    "geometry_msgs/msg/PointStamped": _point_stamped,
     "nav_msgs/msg/Path": _path,
     "sensor_msgs/msg/Joy": _joy,
     "std_msgs/msg/Float64MultiArray": _float64_multi_array,

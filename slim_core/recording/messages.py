@@ -57,17 +57,14 @@ def pose_array(stamp_ns: int, poses: np.ndarray, frame_id: str = WORLD_FRAME) ->
     return {"header": header(stamp_ns, frame_id), "poses": [pose(p[:3], p[3:7]) for p in poses]}
 
 
-def point_stamped(stamp_ns: int, point: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
-    x, y, z = np.asarray(point, dtype=np.float64).tolist()
-    return {"header": header(stamp_ns, frame_id), "point": {"x": x, "y": y, "z": z}}
+IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])  # (w, x, y, z): "no orientation asked for" on goals and paths
 
 
 def path(stamp_ns: int, points: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
     """A nav_msgs/Path through ``points`` (n, 3), identity orientations."""
-    identity = np.array([1.0, 0.0, 0.0, 0.0])
     return {
         "header": header(stamp_ns, frame_id),
-        "poses": [pose_stamped(stamp_ns, p, identity, frame_id) for p in points],
+        "poses": [pose_stamped(stamp_ns, p, IDENTITY_QUAT, frame_id) for p in points],
     }
 
 

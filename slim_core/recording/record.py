@@ -87,7 +87,7 @@ class WorldRecorder:
         goal = np.asarray(goal, dtype=np.float64)
         if self._goal is None or not np.array_equal(goal, self._goal):
             self._goal = goal.copy()
-            self._write(T.GOAL, messages.point_stamped(self.stamp_ns, goal), self.stamp_ns)
+            self._write(T.GOAL, messages.pose_stamped(self.stamp_ns, goal, messages.IDENTITY_QUAT), self.stamp_ns)
 
     def record_waypoints(self, points: np.ndarray) -> None:
         self._write(T.WAYPOINTS, messages.path(self.stamp_ns, np.asarray(points, dtype=np.float64)), self.stamp_ns)

@@ -305,7 +305,7 @@ _HANDLERS = {
     T.SKILL: lambda lg, m, _: lg.log_skill(np.asarray(m.data)),
     T.REWARDS: lambda lg, m, _: lg.log_rewards({k: v[0] for k, v in messages.array_fields(m).items()}),
     T.SAFETY: lambda lg, m, _: lg.log_safety(*messages.safety_from_diagnostics(m)),
-    T.GOAL: lambda lg, m, _: lg.log_goal(messages.point_to_array(m.point)),
+    T.GOAL: lambda lg, m, _: lg.log_goal(messages.point_to_array(m.pose.position)),
     T.WAYPOINTS: lambda lg, m, _: lg.log_waypoints(np.array([messages.point_to_array(p.pose.position) for p in m.poses])),
     T.DIAGNOSTICS: lambda lg, m, _: _diagnostics(lg, m),
 }

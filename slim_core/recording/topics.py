@@ -30,6 +30,12 @@ ARM_COMMAND_REQUEST = "/slim/arm_command_request"
 DIAGNOSTICS = "/diagnostics"
 # std_msgs/Int64 seed; negative = continue the world's own random stream.
 RESET = "/slim/reset"
+# The goal layer (waypoint_planner -> hrl_controller): a target arrangement of several cubes,
+# the cube the skills act on, and each node's state (diagnostic_msgs, like /slim/safety).
+ARRANGEMENT = "/slim/arrangement"
+ACTIVE_CUBE = "/slim/active_cube"
+PLANNER_STATUS = "/slim/planner_status"
+CONTROLLER_STATUS = "/slim/controller_status"
 
 WORLD_FRAME = "world"
 
@@ -54,6 +60,9 @@ class Topic:
 
 
 _STREAM = Qos()
+# Inputs a user sends (goals, paths, arrangements): ROS's default QoS, the one `ros2 topic pub`
+# offers, so every publisher matches the nodes' subscriptions; senders wait for the match.
+_INPUT = Qos()
 # Arm commands need a header (stamp, frame): axes[6] = normalized delta pose in [-1, 1],
 # buttons = [gripper], 1 closes (slim_core.recording.messages.arm_command).
 COMMAND_TYPE = "sensor_msgs/msg/Joy"
@@ -80,10 +89,10 @@ TOPICS: dict[str, Topic] = {
               "safety indicator I(s) and one key per constraint"),
         Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "WorldRecorder",
               "reward components, one labelled layout dim each"),
-        Topic(GOAL, "geometry_msgs/msg/PointStamped", _LATCHED, "on change", "skill_executor",
-              "current goal / waypoint the object should reach"),
-        Topic(WAYPOINTS, "nav_msgs/msg/Path", _LATCHED, "once per trajectory", "skill_executor",
-              "ordered waypoints of a trajectory-following run"),
+        Topic(GOAL, "geometry_msgs/msg/PoseStamped", _INPUT, "on change", "waypoint_planner / user",
+              "the cube's current goal, frame world: position (and orientation, for orientation matching)"),
+        Topic(WAYPOINTS, "nav_msgs/msg/Path", _INPUT, "once per trajectory", "user",
+              "the cube's waypoints in order, frame world; an empty Path cancels and holds the arm"),
         Topic(CLOCK, "rosgraph_msgs/msg/Clock", Qos(reliability="best_effort", depth=1), "control rate",
               "panda_sim", "simulation time"),
     )
@@ -99,6 +108,14 @@ RUNTIME_TOPICS: dict[str, Topic] = {
               "rejected input (the reason), command-timeout holds"),
         Topic(RESET, "std_msgs/msg/Int64", _STREAM, "on demand", "user",
               "reset the world with this seed (< 0: next seed of its stream)"),
+        Topic(ARRANGEMENT, "geometry_msgs/msg/PoseArray", _INPUT, "on demand", "user",
+              "target arrangement, frame world: one slot per cube, bottom-up; the planner assigns the cubes"),
+        Topic(ACTIVE_CUBE, "std_msgs/msg/Int64", _INPUT, "on change", "waypoint_planner / user",
+              "index of the cube the skills act on (the observation's object)"),
+        Topic(PLANNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "waypoint_planner",
+              "state (idle, active, reached, failed), current waypoint, points reached, missed points, max distance"),
+        Topic(CONTROLLER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "hrl_controller",
+              "state (idle, active, reached, failed), distance to the goal, current skill z"),
     )
 }
 MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in (*TOPICS.values(), *RUNTIME_TOPICS.values())}))

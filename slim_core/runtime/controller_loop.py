@@ -1,0 +1,96 @@
+"""The hrl_controller node's logic: a goal in, a skill z every K control steps out.
+
+The selector is any ``slim_core.control.SkillSelector`` (the zero-shot one, or the trained
+HRL policy), called as the goal-conditioned rollout calls it: every ``steps_per_selection``
+observations and at once when the goal changes. States:
+
+  idle     no goal (at start, after a cancel): no skill, the arm holds
+  active   pursuing the goal
+  reached  the cube is at the goal (5 cm; 20 degrees up to symmetry for ``task`` orientation):
+           no skill, the arm holds
+  failed   the goal was not reached within ``goal_timeout_steps`` (0 = never times out)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from slim_core.control import SkillSelector
+from slim_core.layout import OBS
+from slim_core.runtime.goals import Goal
+from slim_core.runtime.planner_loop import ACTIVE, FAILED, IDLE, REACHED
+from slim_core.runtime.validation import validate_observation
+from slim_core.tasks.orientation import orientation_distance, orientation_reached
+from slim_core.tasks.position import position_distance, position_reached
+
+STOP = np.zeros(0)
+"""The skill message that stops the executor (an empty z): the arm holds."""
+
+
+class ControllerLoop:
+    def __init__(self, selector: SkillSelector, steps_per_selection: int, goal_timeout_steps: int = 0,
+                 task: str = "position") -> None:
+        if steps_per_selection < 1 or goal_timeout_steps < 0:
+            raise ValueError("steps_per_selection must be >= 1 and goal_timeout_steps >= 0")
+        if task not in ("position", "orientation"):
+            raise ValueError(f"unknown task {task!r}; known: position, orientation")
+        self.selector = selector
+        self.selector.reset(1)
+        self.steps_per_selection = steps_per_selection
+        self.goal_timeout_steps = goal_timeout_steps
+        self.task = task
+        self.goal: Goal | None = None
+        self.state = IDLE
+        self.distance: float | None = None
+        self.skill: np.ndarray | None = None
+        self._steps_on_goal = 0
+        self._since_selection = 0
+
+    def set_goal(self, goal: Goal) -> None:
+        """Pursue ``goal`` from the next observation on (a new goal selects a skill at once)."""
+        self.goal, self.state = goal, ACTIVE
+        self._steps_on_goal, self._since_selection = 0, self.steps_per_selection
+
+    def cancel(self) -> np.ndarray | None:
+        """Drop the goal; returns STOP if a skill was running."""
+        self.goal, self.state, self.distance = None, IDLE, None
+        return self._stop()
+
+    def step(self, values) -> np.ndarray | None:
+        """One observation (42,) -> the skill message to publish now (z (6,) or STOP), or None."""
+        obs = validate_observation(values)
+        if self.state != ACTIVE:
+            return None
+        if self.task == "orientation":
+            cube, target = OBS.get(obs, "object_quat"), self.goal.orientation
+            self.distance, reached = float(orientation_distance(cube, target)), bool(orientation_reached(cube, target))
+        else:
+            cube, target = OBS.get(obs, "object_pos"), self.goal.position
+            self.distance, reached = float(position_distance(cube, target)), bool(position_reached(cube, target))
+        if reached:
+            self.state = REACHED
+            return self._stop()
+        if self.goal_timeout_steps and self._steps_on_goal >= self.goal_timeout_steps:
+            self.state = FAILED
+            return self._stop()
+        self._steps_on_goal += 1
+        if self._since_selection < self.steps_per_selection:
+            self._since_selection += 1
+            return None
+        self._since_selection = 1
+        self.skill = np.asarray(self.selector.select(obs[None], target[None])[0], dtype=np.float64)
+        return self.skill
+
+    def _stop(self) -> np.ndarray | None:
+        if self.skill is None:
+            return None
+        self.skill = None
+        return STOP
+
+    def status(self) -> dict[str, object]:
+        status: dict[str, object] = {"state": self.state, "task": self.task, "distance": self.distance}
+        if self.goal is not None:
+            status["goal"] = self.goal.position.tolist()
+        if self.skill is not None:
+            status["skill"] = self.skill.tolist()
+        return status

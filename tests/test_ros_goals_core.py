@@ -1,0 +1,142 @@
+"""The goal layer's node logic without ROS: input checks, the planner loop, the controller loop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slim_core.control.planner import PlannerConfig
+from slim_core.layout import OBS, OBS_DIM
+from slim_core.runtime.controller_loop import STOP, ControllerLoop
+from slim_core.runtime.goals import Goal, GoalRules, validate_arrangement, validate_goal, validate_path
+from slim_core.runtime.planner_loop import ACTIVE, FAILED, IDLE, REACHED, PlannerLoop
+from slim_core.runtime.validation import InvalidMessage
+
+RULES = GoalRules()
+NOW = 10**18
+IDENTITY = [1.0, 0.0, 0.0, 0.0]
+POINTS = np.array([[0.50, 0.00, 0.025], [0.55, 0.00, 0.025], [0.60, 0.00, 0.025]])
+
+
+def path(points, frames=None, frame_id="world", stamp_ns=0):
+    quats = np.tile(IDENTITY, (len(points), 1))
+    return validate_path(points, quats, frames or [""] * len(points), frame_id=frame_id, stamp_ns=stamp_ns, now_ns=NOW, rules=RULES)
+
+
+def test_a_good_path_and_the_empty_path_pass():
+    positions, quats = path(POINTS)
+    assert positions.shape == (3, 3) and quats.shape == (3, 4)
+    assert path(np.zeros((0, 3)))[0].shape == (0, 3)  # the cancel message
+    assert path(POINTS, stamp_ns=NOW - 1_000_000_000)[0].shape == (3, 3)  # 1 s old: fine for a goal
+
+
+@pytest.mark.parametrize("points, kwargs, reason", [
+    ([[0.5, np.nan, 0.025]], {}, "not finite"),
+    ([[0.5, np.inf, 0.025]], {}, "not finite"),
+    ([[0.5, 0.0, -0.1]], {}, "below the table"),
+    ([[2.0, 0.0, 0.025]], {}, "outside the reachable area"),
+    ([[0.5, 0.0, 0.025]], {"frame_id": "map"}, "unknown frame_id 'map'"),
+    ([[0.5, 0.0, 0.025]], {"frames": ["base"]}, "path point 0 has frame_id 'base'"),
+    ([[0.5, 0.0, 0.025]] * 101, {}, "101 points, at most 100"),
+    ([[0.5, 0.0, 0.025]], {"stamp_ns": NOW - 3_000_000_000}, "stale: stamped 3000 ms ago"),
+    ([[0.5, 0.0, 0.025]], {"stamp_ns": NOW + 1_000_000_000}, "in the future"),
+])
+def test_bad_paths_are_rejected_with_the_reason(points, kwargs, reason):
+    with pytest.raises(InvalidMessage, match=reason):
+        path(np.array(points), **kwargs)
+
+
+def test_goal_and_arrangement_checks():
+    goal = validate_goal([0.5, 0.0, 0.1], [2.0, 0.0, 0.0, 0.0], frame_id="world", stamp_ns=0, now_ns=NOW, rules=RULES)
+    np.testing.assert_allclose(goal.orientation, IDENTITY)  # normalized
+    with pytest.raises(InvalidMessage, match="goal orientation"):
+        validate_goal([0.5, 0.0, 0.1], [0.0, 0.0, 0.0, 0.0], frame_id="world", stamp_ns=0, now_ns=NOW, rules=RULES)
+    with pytest.raises(InvalidMessage, match="arrangement has 2 poses, the world has 3 cubes"):
+        validate_arrangement(POINTS[:2], n_cubes=3, frame_id="world", stamp_ns=0, now_ns=NOW, rules=RULES)
+
+
+def test_planner_loop_follows_preempts_cancels_and_times_out():
+    loop = PlannerLoop(PlannerConfig(steps_per_point=3))
+    assert loop.state == IDLE and loop.goal is None
+    loop.follow(POINTS)
+    assert loop.state == ACTIVE and loop.status()["plan"] == 1
+    np.testing.assert_array_equal(loop.goal, POINTS[0])
+    loop.step(POINTS[0][None] + [0.04, 0, 0])  # 4 cm: reached
+    np.testing.assert_array_equal(loop.goal, POINTS[1])
+    assert loop.status()["pursued"] == 0 and loop.status()["points_reached"] == 1
+    far = np.array([[0.3, 0.2, 0.025]])
+    for _ in range(3):  # three steps without reaching point 1: missed
+        loop.step(far)
+    status = loop.status()
+    assert status["missed_points"] == [1] and status["current_index"] == 2
+    # closest approach to point 1 was |(0.55, 0) - (0.3, 0.2)| = sqrt(0.0625 + 0.04) = 0.3202 m
+    assert status["max_distance_so_far"] == pytest.approx(np.sqrt(0.1025))
+    loop.follow(POINTS[::-1])  # preemption: the new plan starts at its first point
+    assert loop.status()["plan"] == 2 and loop.status()["missed_points"] == []
+    np.testing.assert_array_equal(loop.goal, POINTS[2])
+    loop.cancel()
+    assert loop.state == IDLE and loop.goal is None
+
+
+def test_planner_loop_ends_reached_or_failed():
+    loop = PlannerLoop(PlannerConfig(steps_per_point=1))
+    loop.follow(POINTS[:2])
+    loop.step(POINTS[0][None])
+    loop.step(POINTS[1][None])
+    assert loop.state == REACHED and loop.goal is None
+    loop.follow(POINTS[:1])
+    loop.step(np.array([[0.3, 0.2, 0.025]]))
+    assert loop.state == FAILED and "missed points [0]" in loop.status()["reason"]
+    loop.follow(POINTS[:1])
+    loop.world_reset()
+    assert loop.state == FAILED and "reset" in loop.status()["reason"]
+
+
+class ConstantSelector:
+    """Returns z = e_k on its k-th call: the test sees when it was asked."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+
+    def reset(self, n_envs: int) -> None:
+        self.calls = 0
+
+    def select(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        self.calls += 1
+        return np.eye(6)[[self.calls % 6]]
+
+
+def observation(cube) -> np.ndarray:
+    obs = np.zeros(OBS_DIM)
+    OBS.get(obs, "object_pos")[:] = cube
+    OBS.get(obs, "object_quat")[:] = IDENTITY
+    return obs
+
+
+def test_controller_selects_every_k_steps_and_on_a_new_goal_then_holds_when_reached():
+    selector = ConstantSelector()
+    loop = ControllerLoop(selector, steps_per_selection=3)
+    far = observation([0.3, 0.2, 0.025])
+    assert loop.step(far) is None and loop.state == IDLE  # no goal: nothing
+    loop.set_goal(Goal(POINTS[0], np.array(IDENTITY)))
+    published = [loop.step(far) for _ in range(7)]
+    # steps 0, 3, 6 choose a skill (calls 1, 2, 3 -> e_1, e_2, e_3); the others publish nothing
+    assert [p is not None for p in published] == [True, False, False, True, False, False, True]
+    np.testing.assert_array_equal(published[6], np.eye(6)[3])
+    loop.set_goal(Goal(POINTS[1], np.array(IDENTITY)))
+    assert loop.step(far) is not None and selector.calls == 4  # a new goal chooses at once
+    assert loop.step(observation(POINTS[1] + [0.0, 0.049, 0.0])) is STOP  # 4.9 cm: reached, stop the skill
+    assert loop.state == REACHED and loop.status()["distance"] == pytest.approx(0.049)
+    assert loop.step(far) is None  # reached stays reached until a new goal
+
+
+def test_controller_times_out_and_cancel_stops_a_running_skill():
+    loop = ControllerLoop(ConstantSelector(), steps_per_selection=25, goal_timeout_steps=2)
+    far = observation([0.3, 0.2, 0.025])
+    loop.set_goal(Goal(POINTS[0], np.array(IDENTITY)))
+    assert loop.step(far) is not None and loop.step(far) is None
+    assert loop.step(far) is STOP and loop.state == FAILED
+    loop.set_goal(Goal(POINTS[0], np.array(IDENTITY)))
+    loop.step(far)
+    assert loop.cancel() is STOP and loop.state == IDLE
+    assert loop.cancel() is None  # nothing running: nothing to stop
