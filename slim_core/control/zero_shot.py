@@ -2,8 +2,9 @@
 
 LSD/METRA's phi is trained so that a skill z moves phi(s) along z, so the skill that heads
 for a goal is the direction from phi(s) to phi(s_goal): z = normalize(phi(s_goal) - phi(s)).
-slim's phi sees the full 42-D state, so the goal is made a full state: s_goal is the current
-observation with the cube moved to the goal position (or turned to the goal orientation).
+slim's phi takes the full 42-D observation (whichever fields it reads, ``skill_input``), so the
+goal is made a full state: s_goal is the current observation with the cube moved to the goal
+position (or turned to the goal orientation).
 """
 
 from __future__ import annotations
@@ -55,21 +56,13 @@ class ZeroShotSelector:
 
 
 def policy_phi(policy: "SkillPolicy") -> Phi:
-    """The skill file's phi as a numpy function; ValueError if the file has none."""
-    import torch
-
-    module = getattr(policy, "phi", None)
-    if module is None:
+    """The skill file's phi (``SkillPolicy.phi``, numpy in and out); ValueError if the file has none."""
+    if getattr(policy, "phi", None) is None:
         raise ValueError(
             f"the skills file ({policy.description}) has no phi, which the zero-shot controller needs; "
             "export the policy again from a training checkpoint of a discovery configuration (slim, lsd, ...)"
         )
-
-    @torch.no_grad()
-    def phi(obs: np.ndarray) -> np.ndarray:
-        return module(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
-
-    return phi
+    return policy.phi
 
 
 def make_selector(arg: str | None, policy: "SkillPolicy", task: str) -> ZeroShotSelector:
