@@ -138,14 +138,20 @@ def goal_conditioned_rollout(
     world.set_active_object(active)
     obs = world.observe()
     selector.reset(n)
-    z = selector.select(obs, source.goals)
-    since_selection = np.zeros(n, dtype=np.int64)
+    z = np.zeros((n, 6))
+    since_selection = np.full(n, steps_per_selection)  # choose for every world before the first step
+    previous_goal = source.goal_index.copy()
     alive = ~source.finished
     last_step = -1
     for t in tqdm(range(max_steps), desc=description, disable=not progress, leave=False):
         if not alive.any():
             break
         last_step = t
+        choose = (since_selection >= steps_per_selection) | (source.goal_index != previous_goal)
+        if choose.any():
+            z = np.where(choose[:, None], selector.select(obs, source.goals), z)
+            since_selection[choose] = 0
+        previous_goal = source.goal_index.copy()
         record.goal_index[:, t], record.active_object[:, t], record.alive[:, t] = source.goal_index, active, alive
         record.skills[:, t] = z
         result = world.step(policy.act(obs, z, deterministic=deterministic))
@@ -157,7 +163,6 @@ def goal_conditioned_rollout(
             poses[ended, active[ended]] = result.final_obs[ended][:, OBS["object_pos"].start : OBS["object_quat"].stop]
         record.object_positions[:, t], record.object_quats[:, t] = poses[..., :3], poses[..., 3:]
         record.unsafe[:, t] = result.unsafe
-        before = source.goal_index.copy()
         source.update(poses[..., :3])
         obs = result.obs
         if np.any(source.active_object != active):
@@ -165,10 +170,6 @@ def goal_conditioned_rollout(
             world.set_active_object(active)
             obs = world.observe()
         since_selection += 1
-        choose = (since_selection >= steps_per_selection) | (source.goal_index != before)
-        if choose.any():
-            z = np.where(choose[:, None], selector.select(obs, source.goals), z)
-            since_selection[choose] = 0
         alive &= ~source.finished & ~ended
     keep = last_step + 1
     for name in ("object_positions", "object_quats", "unsafe", "goal_index", "active_object", "alive", "skills"):

@@ -22,7 +22,7 @@ RESTING_Z = TABLE_TOP + CUBE_HALF
 """z of the centre of a cube lying on the table (m): the lowest goal there is."""
 REACHABLE_LOW = np.array([COVERAGE_BOX.low[0], COVERAGE_BOX.low[1], RESTING_Z])
 REACHABLE_HIGH = np.asarray(COVERAGE_BOX.low) + COVERAGE_BOX.size
-_TOLERANCE = 1e-6  # m: a goal computed as exactly on a bound stays accepted
+_TOLERANCE = 0.002  # m: a cube resting in contact sinks a fraction of a millimetre below its nominal height
 
 
 def validate_goal_positions(goals: np.ndarray, what: str = "goal") -> np.ndarray:

@@ -15,12 +15,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
+from scipy.spatial.transform import Rotation
 
 from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
 from slim_core.world import model as panda
-from slim_core.world.osc import OscGains, cross, osc_torques, orientation_error, rotation_from_axis_angle
-from slim_core.world.rotations import mat_to_quat, quat_to_mat, random_rotations
+from slim_core.world.osc import OscGains, cross, osc_torques, orientation_error
+from slim_core.world.rotations import quat_to_mat, random_rotations
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
 _REST_SPEED = 1e-3  # m/s and rad/s: a cube this slow has settled
@@ -148,6 +149,9 @@ class PandaWorld:
         self._cube_dof = m.jnt_dofadr[cubes]  # 6 each: world linear, body-frame angular
         self._cube_body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"cube{k}") for k in range(self.config.n_cubes)])
         self._tcp = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
+        self._tcp_body = m.site_bodyid[self._tcp]
+        if np.any(m.site_quat[self._tcp] != [1.0, 0.0, 0.0, 0.0]):
+            raise RuntimeError("the tool site must share its body's orientation (ee_quat is read from the body)")
         self._self_collision = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, panda.SELF_COLLISION_SENSOR)]
         self._arm_actuators = np.arange(7)
         self._finger_actuators = np.arange(7, 9)
@@ -167,7 +171,7 @@ class PandaWorld:
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._site_xpos, self._site_xmat = b.bind("site_xpos"), b.bind("site_xmat")
         self._xaxis, self._xanchor = b.bind("xaxis"), b.bind("xanchor")
-        self._xmat = b.bind("xmat")
+        self._xmat, self._xquat = b.bind("xmat"), b.bind("xquat")
         self._mass = b.bind("M")
         self._sensordata = b.bind("sensordata")
 
@@ -233,7 +237,7 @@ class PandaWorld:
         delta = np.concatenate([cfg.max_delta_pos * actions[:, ACTION["arm_pos"]], cfg.max_delta_rot * actions[:, ACTION["arm_rot"]]], axis=1)
         updates = cfg.substeps_per_control // cfg.osc_substeps
         reference_twist = delta / cfg.control_dt
-        rotation_per_update = rotation_from_axis_angle(delta[:, 3:] / updates)
+        rotation_per_update = Rotation.from_rotvec(delta[:, 3:] / updates).as_matrix()
         goal_rot = rot
         self._gripper_target = np.where(actions[:, ACTION["gripper"]][:, 0] > 0.0, 0.0, panda.FINGER_STROKE)
         finger_step = panda.FINGER_SPEED * cfg.osc_substeps * cfg.physics_dt
@@ -285,9 +289,10 @@ class PandaWorld:
         # MuJoCo gives a free body's angular velocity in its own frame; rotate it to the world.
         cube_rot = self._xmat[rows, self._cube_body[self._active]].reshape(-1, 3, 3)
         obs[:, OBS["object_angvel"]] = np.einsum("nij,nj->ni", cube_rot, qvel[rows[:, None], cube_v[:, None] + np.arange(3, 6)])
-        pos, rot = self._tcp_pose()
+        pos, _ = self._tcp_pose()
         obs[:, OBS["ee_pos"]] = pos
-        obs[:, OBS["ee_quat"]] = mat_to_quat(rot)
+        tool_quat = self._xquat[:, self._tcp_body]  # MuJoCo's own, normalised; sign chosen so that w >= 0
+        obs[:, OBS["ee_quat"]] = tool_quat * np.where(tool_quat[:, :1] < 0, -1.0, 1.0)
         twist = np.einsum("nij,nj->ni", self._jacobian(pos), qvel[:, self._arm_dof])
         obs[:, OBS["ee_linvel"]] = twist[:, :3]
         obs[:, OBS["ee_angvel"]] = twist[:, 3:]
