@@ -40,17 +40,6 @@ class OscGains:
             raise ValueError("OSC stiffnesses must be positive")
 
 
-def rotation_from_axis_angle(v: np.ndarray) -> np.ndarray:
-    """(N, 3) rotation vectors -> (N, 3, 3) matrices (Rodrigues' formula)."""
-    angle = np.linalg.norm(v, axis=-1)
-    axis = v / np.maximum(angle, 1e-12)[:, None]
-    x, y, z = axis.T
-    zero = np.zeros_like(x)
-    k = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
-    s, c = np.sin(angle)[:, None, None], np.cos(angle)[:, None, None]
-    return np.eye(3) + s * k + (1 - c) * (k @ k)
-
-
 def orientation_error(goal: np.ndarray, current: np.ndarray) -> np.ndarray:
     """(N, 3) world-frame rotation error taking ``current`` (N,3,3) toward ``goal``.
 
