@@ -129,7 +129,8 @@ def evaluate_trajectory_rows(
             s = rollout.steps(i)
             per_run.append(metrics.trajectory_following_metrics(positions[i, s], rollout.goal_index[i, s], waypoints[i], rollout.unsafe[i, s], config.planner.success_distance))
         n = len(trajectory.offsets)
-        rows.append(Row(str(k + 1), trajectory.name, "trajectory", per_run, _rows_of(rollout, slice(ids.start, ids.stop)), waypoints[ids.start : ids.stop], ~planner.reached[ids.start : ids.stop, :n]))
+        label = str(trajectory_names().index(trajectory.name) + 1)  # its row in Table I
+        rows.append(Row(label, trajectory.name, "trajectory", per_run, _rows_of(rollout, slice(ids.start, ids.stop)), waypoints[ids.start : ids.stop], ~planner.reached[ids.start : ids.stop, :n]))
     return rows
 
 
