@@ -5,7 +5,7 @@ from glob import glob
 from setuptools import setup
 
 PACKAGE = "slim_ros"
-NODES = ("panda_sim", "skill_executor", "safety_monitor", "recorder")
+NODES = ("panda_sim", "skill_executor", "safety_monitor", "hrl_controller", "waypoint_planner", "recorder")
 
 setup(
     name=PACKAGE,

@@ -120,7 +120,7 @@ def test_bag_reads_back_with_rosbags_and_mcap_ros2(tmp_path: Path) -> None:
         assert {c.topic: c.msgtype for c in reader.connections} == {n: t.msgtype for n, t in T.TOPICS.items()}
         assert reader.duration == 49 * 50_000_000 + 1  # rosbags counts the end inclusively
         qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
-        assert qos[T.SKILL].durability.name == "TRANSIENT_LOCAL" and qos[T.JOINT_STATES].depth == 10
+        assert qos[T.CLOCK].reliability.name == "BEST_EFFORT" and qos[T.JOINT_STATES].depth == 10
 
     with (bag_path / "run_0.mcap").open("rb") as stream:  # mcap_ros2 decodes with the embedded schemas
         decoded = list(make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages())

@@ -33,9 +33,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run_parser.add_argument("--realtime-priority", type=int, default=0,
                             help="run sim, executor and monitor under SCHED_FIFO at this priority (needs root; e.g. 10)")
     run_parser.add_argument("--params", help="params YAML (default: slim_ros/config/slim_ros.yaml)")
+    run_parser.add_argument("--skills-only", action="store_true",
+                            help="without the goal layer (hrl_controller, waypoint_planner): only sim, executor, monitor")
     run_parser.add_argument("--log-dir", default="runs/ros_logs", help="one log file per node (default runs/ros_logs)")
     _add_netns(run_parser)
     run_parser.set_defaults(run=run)
+    send_parser = commands.add_parser("send", help="publish goals to a running graph (from a second terminal)",
+                                      description=_send_doc(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    send_parser.add_argument("command", choices=("waypoints", "goal", "arrange", "cancel", "reset"))
+    send_parser.add_argument("values", nargs="*", help="the command's values (see above)")
+    _add_netns(send_parser)
+    send_parser.set_defaults(run=send)
     parser.set_defaults(run=lambda args: (parser.print_help(), 2)[1])
 
 
@@ -44,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     import time
     from pathlib import Path
 
-    from slim_core.runtime.graph import PARAMS_FILE, Graph
+    from slim_core.runtime.graph import GOAL_GRAPH, PARAMS_FILE, SKILL_GRAPH, Graph
     from slim_core.runtime.netns import reexec_confined
 
     if args.duration < 0 or args.real_time_factor < 0 or not 0 <= args.realtime_priority <= 99:
@@ -61,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         "panda_sim": {"real_time_factor": args.real_time_factor, "stats_path": str(stats_path)},
         "skill_executor": {"policy_path": args.policy, **({"initial_skill": list(args.skill)} if args.skill else {})},
     }
-    nodes = ("panda_sim", "skill_executor", "safety_monitor")
+    nodes = SKILL_GRAPH if args.skills_only else GOAL_GRAPH
     if args.record:
         overrides["recorder"] = {"output_dir": args.record}
         nodes += ("recorder",)
@@ -92,6 +100,28 @@ def run(args: argparse.Namespace) -> int:
     if stats_path.exists():
         print(json.dumps(json.loads(stats_path.read_text())))
     return 0 if all(code == 0 for code in codes.values()) else 1
+
+
+def _send_doc() -> str:
+    from slim_core.runtime import sending
+
+    return "Publish one message to the graph `slim ros run` started (same named namespace).\n" + sending.__doc__.split("\n", 1)[1]
+
+
+def send(args: argparse.Namespace) -> int:
+    import os
+
+    from slim_core.runtime import sending
+    from slim_core.runtime.graph import node_environment
+    from slim_core.runtime.netns import reexec_confined
+
+    try:
+        sending.outgoing(args.command, args.values)  # bad input: one line here, before any namespace or DDS
+    except ValueError as error:
+        print(f"slim ros send: {error}", file=sys.stderr)
+        return 2
+    reexec_confined(namespace=args.netns or None)
+    os.execve(sys.executable, [sys.executable, "-m", "slim_ros.sender", args.command, *args.values], node_environment())
 
 
 def _interrupt(signum: int, frame: object) -> None:

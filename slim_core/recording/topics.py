@@ -66,7 +66,6 @@ _INPUT = Qos()
 # Arm commands need a header (stamp, frame): axes[6] = normalized delta pose in [-1, 1],
 # buttons = [gripper], 1 closes (slim_core.recording.messages.arm_command).
 COMMAND_TYPE = "sensor_msgs/msg/Joy"
-_LATCHED = Qos(durability="transient_local", depth=1)
 
 TOPICS: dict[str, Topic] = {
     t.name: t
@@ -81,8 +80,8 @@ TOPICS: dict[str, Topic] = {
               "poses of all cubes (several-cube worlds)"),
         Topic(OBSERVATION, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "panda_sim",
               "42-D observation s, one labelled layout dim per slim_core.layout.OBS field"),
-        Topic(SKILL, "std_msgs/msg/Float64MultiArray", _LATCHED, "on change", "user / demo",
-              "6-D skill vector z"),
+        Topic(SKILL, "std_msgs/msg/Float64MultiArray", _INPUT, "on change", "hrl_controller / user / demo",
+              "6-D skill vector z; an empty one stops the executor (the arm holds)"),
         Topic(ARM_COMMAND, COMMAND_TYPE, _STREAM, "control rate", "safety_monitor",
               "action a: axes = 6-D normalized arm delta (arm_pos, arm_rot), buttons = [gripper 1 closes]"),
         Topic(SAFETY, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "safety_monitor",

@@ -23,9 +23,12 @@ class SkillExecutor:
         self.deterministic = deterministic
         self.skill: np.ndarray | None = None
 
-    def set_skill(self, values) -> np.ndarray:
-        """Validate and select a skill; returns the unit vector used. Raises InvalidMessage."""
-        self.skill = validate_skill(values)
+    def set_skill(self, values) -> np.ndarray | None:
+        """Validate and select a skill; returns the unit vector used. Raises InvalidMessage.
+
+        An empty z stops: no skill, no commands (the simulator and the monitor hold the arm).
+        """
+        self.skill = None if len(values) == 0 else validate_skill(values)
         return self.skill
 
     def act(self, values) -> np.ndarray | None:

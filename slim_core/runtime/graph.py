@@ -23,7 +23,9 @@ from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 PARAMS_FILE = REPO_ROOT / "slim_ros" / "config" / "slim_ros.yaml"
-NODES = ("panda_sim", "skill_executor", "safety_monitor", "recorder")
+NODES = ("panda_sim", "skill_executor", "safety_monitor", "hrl_controller", "waypoint_planner", "recorder")
+SKILL_GRAPH = NODES[:3]  # a fixed skill: simulator, executor, monitor
+GOAL_GRAPH = NODES[:5]  # + the goal layer: controller and planner
 BASELINE_NODE = "hold_responder"  # benchmarks only: the latency floor of one round trip
 READY_MARK = "ready"
 
@@ -50,7 +52,8 @@ def node_command(node: str, params_file: Path = PARAMS_FILE, overrides: dict[str
     return command
 
 
-def _environment() -> dict[str, str]:
+def node_environment() -> dict[str, str]:
+    """The environment slim_ros processes run in: the checkout's code importable."""
     env = dict(os.environ)
     # Run the checkout's code even when slim is not pip-installed (slim_ros lives in slim_ros/slim_ros).
     paths = [str(REPO_ROOT), str(REPO_ROOT / "slim_ros")]
@@ -104,11 +107,11 @@ class Graph:
     realtime_priority: int = 0
     processes: dict[str, subprocess.Popen] = field(default_factory=dict)
 
-    def start(self, nodes: tuple[str, ...] = NODES[:3]) -> None:
+    def start(self, nodes: tuple[str, ...] = SKILL_GRAPH) -> None:
         if not Path(self.params_file).is_file():
             raise FileNotFoundError(f"params file {self.params_file} not found (a checkout's slim_ros/config/slim_ros.yaml, or pass one)")
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        env = _environment()
+        env = node_environment()
         for node in nodes:
             log = (self.log_dir / f"{node}.log").open("wb")
             priority = self.realtime_priority if node in CONTROL_LOOP else 0

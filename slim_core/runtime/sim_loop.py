@@ -158,6 +158,11 @@ class SimLoop:
     def published(self, now: float) -> None:
         self.stats.on_publish(now)
 
+    def set_active_object(self, index: int) -> None:
+        """The cube the observation describes from now on; ValueError for one the world lacks."""
+        self.world.set_active_object(index)
+        self.obs = self.world.observe()[0]
+
     def reset(self, seed: int | None) -> np.ndarray:
         self.obs = self.world.reset(seed)[0]
         self._pending = None

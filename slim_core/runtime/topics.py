@@ -27,20 +27,27 @@ def _topic(name: str) -> Topic:
 
 
 SIM, EXECUTOR, MONITOR, RECORDER = "panda_sim", "skill_executor", "safety_monitor", "recorder"
+CONTROLLER, PLANNER = "hrl_controller", "waypoint_planner"
 
 GRAPH: tuple[Link, ...] = (
-    Link(_topic(rec.OBSERVATION), (SIM,), (EXECUTOR, MONITOR, RECORDER)),
+    Link(_topic(rec.OBSERVATION), (SIM,), (EXECUTOR, MONITOR, CONTROLLER, RECORDER)),
     Link(_topic(rec.JOINT_STATES), (SIM,), (RECORDER,)),
     Link(_topic(rec.EE_POSE), (SIM,), (RECORDER,)),
     Link(_topic(rec.OBJECT_POSE), (SIM,), (RECORDER,)),
-    Link(_topic(rec.OBJECT_POSES), (SIM,), (RECORDER,)),
+    Link(_topic(rec.OBJECT_POSES), (SIM,), (PLANNER, RECORDER)),
     Link(_topic(rec.CLOCK), (SIM,), (RECORDER,)),
-    Link(_topic(rec.SKILL), ("user",), (EXECUTOR, RECORDER)),
+    Link(_topic(rec.SKILL), (CONTROLLER, "user"), (EXECUTOR, RECORDER)),
     Link(_topic(rec.ARM_COMMAND_REQUEST), (EXECUTOR,), (MONITOR, RECORDER)),
     Link(_topic(rec.ARM_COMMAND), (MONITOR,), (SIM, RECORDER)),
     Link(_topic(rec.SAFETY), (MONITOR,), (RECORDER,)),
-    Link(_topic(rec.DIAGNOSTICS), (SIM, EXECUTOR, MONITOR), (RECORDER,)),
-    Link(_topic(rec.RESET), ("user",), (SIM,)),
+    Link(_topic(rec.DIAGNOSTICS), (SIM, EXECUTOR, MONITOR, CONTROLLER, PLANNER), (RECORDER,)),
+    Link(_topic(rec.RESET), ("user",), (SIM, PLANNER, RECORDER)),
+    Link(_topic(rec.WAYPOINTS), ("user",), (PLANNER, CONTROLLER, RECORDER)),
+    Link(_topic(rec.ARRANGEMENT), ("user",), (PLANNER, RECORDER)),
+    Link(_topic(rec.GOAL), (PLANNER, "user"), (CONTROLLER, RECORDER)),
+    Link(_topic(rec.ACTIVE_CUBE), (PLANNER, "user"), (SIM, RECORDER)),
+    Link(_topic(rec.PLANNER_STATUS), (PLANNER,), (CONTROLLER, RECORDER)),
+    Link(_topic(rec.CONTROLLER_STATUS), (CONTROLLER,), (RECORDER,)),
 )
 LINKS: dict[str, Link] = {link.topic.name: link for link in GRAPH}
 

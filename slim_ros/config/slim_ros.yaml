@@ -29,6 +29,28 @@ safety_monitor:
     command_frames: ["world"]
     clamp_levels: 11
 
+hrl_controller:
+  ros__parameters:
+    controller: "zero_shot"     # zero_shot (z from the skill policy's phi) | hrl (trained high-level policy)
+    hrl_policy_path: ""
+    policy_path: ""             # empty = policies/slim/policy.pt
+    task: "position"            # position | orientation
+    steps_per_selection: 25     # K: control steps between skill choices
+    control_hz: 20.0
+    goal_timeout_s: 0.0         # 0 = a goal never times out (the planner times out waypoints)
+    frames: ["world"]
+    max_age_s: 2.0
+    torch_threads: 1
+
+waypoint_planner:
+  ros__parameters:
+    control_hz: 20.0
+    waypoint_timeout_s: 5.0     # simulated seconds per waypoint before it is missed
+    stop_on_miss: false
+    success_distance: 0.05
+    frames: ["world"]
+    max_age_s: 2.0
+
 recorder:
   ros__parameters:
     output_dir: "runs/ros_bag"

@@ -1,7 +1,8 @@
 """ros2 launch slim_ros skills_launch.py [params_file:=...] [record:=true] [realtime_priority:=10]
 
-The slim graph on a real ROS 2 Jazzy install: simulator, skill executor, safety monitor and
-(optionally) the MCAP recorder, all reading one params file. ``realtime_priority`` > 0 starts
+The slim graph on a real ROS 2 Jazzy install: simulator, skill executor, safety monitor, the
+goal layer (hrl_controller, waypoint_planner) and (optionally) the MCAP recorder, all reading
+one params file. ``realtime_priority`` > 0 starts
 the control-loop nodes under ``chrt -f`` (SCHED_FIFO; needs CAP_SYS_NICE or an rtprio limit).
 Without ros2 launch (PyPI wheels), `slim ros run` starts the same graph.
 """
@@ -15,6 +16,7 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 CONTROL_LOOP = ("panda_sim", "skill_executor", "safety_monitor")
+GOAL_LAYER = ("hrl_controller", "waypoint_planner")
 
 
 def _nodes(context):
@@ -25,6 +27,7 @@ def _nodes(context):
         Node(package="slim_ros", executable=name, name=name, parameters=[params], output="screen", prefix=prefix)
         for name in CONTROL_LOOP
     ]
+    nodes += [Node(package="slim_ros", executable=name, name=name, parameters=[params], output="screen") for name in GOAL_LAYER]
     if LaunchConfiguration("record").perform(context).lower() in ("true", "1"):
         nodes.append(Node(package="slim_ros", executable="recorder", name="recorder", parameters=[params], output="screen"))
     return nodes

@@ -15,6 +15,8 @@ NODE_CLASSES = {
     "panda_sim": ("slim_ros.panda_sim", "PandaSim"),
     "skill_executor": ("slim_ros.skill_executor", "SkillExecutorNode"),
     "safety_monitor": ("slim_ros.safety_monitor", "SafetyMonitorNode"),
+    "hrl_controller": ("slim_ros.hrl_controller", "HrlControllerNode"),
+    "waypoint_planner": ("slim_ros.waypoint_planner", "WaypointPlannerNode"),
     "recorder": ("slim_ros.recorder", "Recorder"),
 }
 

@@ -52,6 +52,7 @@ class PandaSim(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
         self.create_subscription(Joy, rec.ARM_COMMAND, self.on_command, qos(rec.ARM_COMMAND))
         self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
+        self.create_subscription(Int64, rec.ACTIVE_CUBE, self.on_active_cube, qos(rec.ACTIVE_CUBE))
 
         period = self.loop.control_dt / self.real_time_factor if self.real_time_factor > 0 else self.loop.control_dt
         self.pacer = RealTimePacer(period) if self.real_time_factor > 0 else None
@@ -118,6 +119,14 @@ class PandaSim(Node):
         self.get_logger().info(f"world reset (seed {msg.data})")
         self.publish_state()
 
+    def on_active_cube(self, msg: Int64) -> None:
+        try:
+            self.loop.set_active_object(int(msg.data))
+        except ValueError as error:
+            self.reject(str(error), what="active cube")
+            return
+        self.get_logger().info(f"active cube {msg.data}")
+
     # ------------------------------------------------------------------ helpers
     def advance(self) -> None:
         now = time.perf_counter()
@@ -139,8 +148,8 @@ class PandaSim(Node):
         self.loop.published(time.perf_counter())
         self.pub_obs.publish(to_msg(Float64MultiArray, m.observation(obs)))
 
-    def reject(self, reason: str) -> None:
-        message = f"dropped arm command: {reason}"
+    def reject(self, reason: str, what: str = "arm command") -> None:
+        message = f"dropped {what}: {reason}"
         self.get_logger().error(message)
         self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.now_ns(), self.get_name(), m.ERROR, message)))
 

@@ -72,6 +72,9 @@ class SkillExecutorNode(Node):
         except InvalidMessage as error:
             self.reject(f"dropped skill vector: {error}")
             return
+        if z is None:
+            self.get_logger().info("skill stopped (empty z): no commands, the arm holds")
+            return
         self.get_logger().info("skill z = [" + ", ".join(f"{v:+.3f}" for v in z) + "]")
 
     def on_observation(self, msg: Float64MultiArray) -> None:

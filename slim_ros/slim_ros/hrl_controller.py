@@ -1,0 +1,149 @@
+"""hrl_controller: a goal in, a skill z on /slim/skill every K control steps out.
+
+Runs ``slim_core.runtime.controller_loop`` over a skill selector (parameter ``controller``:
+``zero_shot``, z from the skill policy's phi, or ``hrl``, the trained high-level policy in
+``hrl_policy_path``). Subscribes to the observation, /slim/goal (geometry_msgs/PoseStamped,
+frame world), /slim/waypoints (an empty Path cancels) and the planner's status (a plan that
+ended stops the skill). Publishes its state on /slim/controller_status every observation and
+an empty z when it stops (the executor then sends nothing and the arm holds).
+
+A controller that cannot be built (e.g. a skills file without phi) does not stop the graph:
+the node reports why on /diagnostics and refuses goals with that reason.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path as PathMsg
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray
+
+from slim_core.control import DEFAULT_STEPS_PER_SELECTION, make_selector
+from slim_core.learning.policy import SkillPolicy, default_policy_path
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime.controller_loop import ControllerLoop
+from slim_core.runtime.goals import GoalRules, validate_goal
+from slim_core.runtime.planner_loop import ACTIVE, FAILED
+from slim_core.runtime.validation import InvalidMessage, StampPolicy
+from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+
+_LEVEL = {FAILED: m.WARN}
+
+
+class HrlControllerNode(Node):
+    def __init__(self, **node_options) -> None:
+        super().__init__("hrl_controller", **node_options)
+        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
+            name, default, ParameterDescriptor(description=text, **kw)).value
+        controller = declare("controller", "zero_shot", "zero_shot (z from phi) or hrl (the trained high-level policy)")
+        hrl_policy_path = declare("hrl_policy_path", "", "high-level policy file for controller hrl")
+        policy_path = declare("policy_path", "", "skill policy file; empty = the shipped policies/slim/policy.pt")
+        task = declare("task", "position", "position (reach the goal's position) or orientation (its orientation)")
+        steps = declare("steps_per_selection", DEFAULT_STEPS_PER_SELECTION, "control steps between skill choices (K)",
+                        integer_range=[IntegerRange(from_value=1, to_value=10_000)])
+        control_hz = declare("control_hz", 20.0, "control rate of the world (turns goal_timeout_s into steps)",
+                             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
+        timeout_s = declare("goal_timeout_s", 0.0, "simulated seconds before a goal counts as failed; 0 = never",
+                            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])
+        frames = tuple(declare("frames", [rec.WORLD_FRAME], "frame_ids accepted on goals"))
+        max_age_s = declare("max_age_s", 2.0, "stamped goals older than this are stale (zero stamps count as unstamped)",
+                            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)])
+        torch.set_num_threads(declare("torch_threads", 1, "CPU threads for the selector",
+                                      integer_range=[IntegerRange(from_value=1, to_value=64)]))
+        self.rules = GoalRules(frames=frames, stamp=StampPolicy(max_age_s=max_age_s, max_future_s=0.5))
+        self.planner_state: str | None = None  # the state in the planner's last status
+
+        self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
+        self.pub_status = self.create_publisher(DiagnosticArray, rec.CONTROLLER_STATUS, qos(rec.CONTROLLER_STATUS))
+        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
+        self.loop: ControllerLoop | None = None
+        self.unavailable = ""
+        try:
+            spec = controller if controller != "hrl" else f"hrl:{hrl_policy_path}"
+            selector = make_selector(spec, self._load_policy(policy_path), task)
+            self.loop = ControllerLoop(selector, steps, round(timeout_s * control_hz), task)
+        except (ValueError, FileNotFoundError) as error:
+            self.unavailable = f"controller {controller!r} unavailable: {error}"
+            self.reject(self.unavailable)
+        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
+        self.create_subscription(PoseStamped, rec.GOAL, self.on_goal, qos(rec.GOAL))
+        self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
+        self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
+        self.get_logger().info(f"hrl_controller ready: {controller}, task {task}, K = {steps}"
+                               + (f" ({self.unavailable})" if self.unavailable else ""))
+
+    def _load_policy(self, path: str) -> SkillPolicy:
+        resolved = Path(path) if path else default_policy_path()
+        if not resolved.exists():
+            raise FileNotFoundError(f"policy_path {resolved} does not exist")
+        return SkillPolicy.load(resolved)
+
+    # ------------------------------------------------------------------ callbacks
+    def on_goal(self, msg: PoseStamped) -> None:
+        if self.loop is None:
+            self.reject(f"rejected goal: {self.unavailable}")
+            return
+        pose = m.pose_to_array(msg.pose)
+        try:
+            goal = validate_goal(pose[:3], pose[3:], frame_id=msg.header.frame_id, stamp_ns=stamp_ns(msg.header.stamp),
+                                 now_ns=self.get_clock().now().nanoseconds, rules=self.rules)
+        except InvalidMessage as error:
+            self.reject(f"rejected goal: {error}")
+            return
+        self.loop.set_goal(goal)
+
+    def on_waypoints(self, msg: PathMsg) -> None:
+        if not msg.poses:  # the cancel message; non-empty paths are the planner's business
+            self.cancel()
+
+    def on_planner_status(self, msg: DiagnosticArray) -> None:
+        state = next((v.value for s in msg.status for v in s.values if v.key == "state"), None)
+        previous, self.planner_state = self.planner_state, state
+        if previous == ACTIVE and state != ACTIVE:
+            self.cancel()  # the plan ended (reached, failed, cancelled): nothing left to pursue
+
+    def on_observation(self, msg: Float64MultiArray) -> None:
+        if self.loop is None:
+            return
+        try:
+            skill = self.loop.step(msg.data)
+        except InvalidMessage as error:
+            self.reject(f"dropped observation: {error}")
+            return
+        if skill is not None:
+            self.pub_skill.publish(to_msg(Float64MultiArray, m.skill(skill)))
+        self.publish_status()
+
+    # ------------------------------------------------------------------ helpers
+    def cancel(self) -> None:
+        if self.loop is None:
+            return
+        stop = self.loop.cancel()
+        if stop is not None:
+            self.pub_skill.publish(to_msg(Float64MultiArray, m.skill(stop)))
+
+    def publish_status(self) -> None:
+        status = self.loop.status()
+        distance = status["distance"]
+        text = status["state"] + ("" if distance is None else f": {distance:.3f} to the goal")
+        self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(
+            self.get_clock().now().nanoseconds, self.get_name(), _LEVEL.get(self.loop.state, m.OK), text, status)))
+
+    def reject(self, reason: str) -> None:
+        self.get_logger().error(reason)
+        self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.get_clock().now().nanoseconds, self.get_name(), m.ERROR, reason)))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(HrlControllerNode, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

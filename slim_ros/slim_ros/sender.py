@@ -1,0 +1,82 @@
+"""The publisher behind ``slim ros send``: one message to a running graph, then exit.
+
+``python -m slim_ros.sender COMMAND [VALUES...]`` (``slim ros send`` runs it inside the graph's
+network namespace). Waits for the nodes' subscriptions to match (and, for a named
+trajectory, for one cube pose to place it), publishes, and waits until every subscriber
+acknowledged it; exit code 1 with one line when the graph is not there.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+import time
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.duration import Duration
+from rclpy.node import Node
+
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime.netns import require_confinement
+from slim_core.runtime.sending import outgoing
+from slim_ros.plumbing import qos, to_msg
+
+WAIT_S = 10.0
+
+
+def _message_class(msgtype: str) -> type:
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _spin_until(node: Node, condition, what: str) -> None:
+    deadline = time.monotonic() + WAIT_S
+    while not condition():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no {what} after {WAIT_S:.0f} s: is `slim ros run` running (same network namespace and ROS_DOMAIN_ID)?")
+        rclpy.spin_once(node, timeout_sec=0.05)
+
+
+def send(command: str, values: list[str]) -> str:
+    """Publish one message; returns what was sent, in words."""
+    out = outgoing(command, values)
+    node = Node("slim_send")
+    try:
+        cube: list[np.ndarray] = []
+        if out.needs_cube:
+            node.create_subscription(PoseStamped, rec.OBJECT_POSE, lambda msg: cube.append(m.pose_to_array(msg.pose)[:3]),
+                                     qos(rec.OBJECT_POSE))
+            _spin_until(node, lambda: cube, f"cube pose on {rec.OBJECT_POSE}")
+        publisher = node.create_publisher(_message_class(out.msgtype), out.topic, qos(out.topic))
+        _spin_until(node, lambda: publisher.get_subscription_count() > 0, f"subscriber on {out.topic}")
+        message = out.build(node.get_clock().now().nanoseconds, cube[-1] if cube else None)
+        publisher.publish(to_msg(_message_class(out.msgtype), message))
+        publisher.wait_for_all_acked(Duration(seconds=WAIT_S))
+        points = len(message.get("poses", ())) if out.topic in (rec.WAYPOINTS, rec.ARRANGEMENT) else None
+        return f"sent {command} on {out.topic}" + (f" ({points} poses)" if points is not None else "")
+    finally:
+        node.destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    args = list(sys.argv if args is None else args)
+    if len(args) < 2:
+        print("usage: python -m slim_ros.sender COMMAND [VALUES...]", file=sys.stderr)
+        return 2
+    require_confinement("slim ros send")
+    rclpy.init()
+    try:
+        print(send(args[1], args[2:]))
+        return 0
+    except (ValueError, TimeoutError) as error:
+        print(f"slim ros send: {error}", file=sys.stderr)
+        return 1
+    finally:
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

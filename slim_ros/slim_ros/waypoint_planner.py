@@ -1,0 +1,150 @@
+"""waypoint_planner: hands the hrl_controller one goal at a time (``slim_core.runtime.planner_loop``).
+
+Subscribes to /slim/waypoints (nav_msgs/Path: the active cube's waypoints; a new Path preempts
+the running one, an empty Path cancels and holds the arm), /slim/arrangement (geometry_msgs/
+PoseArray: one slot per cube, bottom-up), every cube's pose after each control step and
+/slim/reset. Publishes /slim/goal and /slim/active_cube when they change, and its progress on
+/slim/planner_status after every control step, stamped with the cube poses it judged.
+Rejected input goes to /diagnostics with the reason; a running plan is not disturbed by it.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Path
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rclpy.node import Node
+from std_msgs.msg import Int64
+
+from slim_core.control.planner import PlannerConfig
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime.goals import GoalRules, validate_arrangement, validate_path
+from slim_core.runtime.planner_loop import FAILED, PlannerLoop
+from slim_core.runtime.validation import InvalidMessage, StampPolicy
+from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+
+_LEVEL = {FAILED: m.WARN}
+
+
+class WaypointPlannerNode(Node):
+    def __init__(self, **node_options) -> None:
+        super().__init__("waypoint_planner", **node_options)
+        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
+            name, default, ParameterDescriptor(description=text, **kw)).value
+        control_hz = declare("control_hz", 20.0, "control rate of the world: the planner judges one step per cube-poses message",
+                             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
+        timeout_s = declare("waypoint_timeout_s", 5.0, "simulated seconds per waypoint before it counts as missed",
+                            floating_point_range=[FloatingPointRange(from_value=0.05, to_value=3600.0)])
+        stop_on_miss = declare("stop_on_miss", False, "stop the plan at the first missed waypoint (else go on to the next)")
+        success_distance = declare("success_distance", 0.05, "a waypoint is reached when the cube's centre is this close (m)",
+                                   floating_point_range=[FloatingPointRange(from_value=0.001, to_value=0.5)])
+        frames = tuple(declare("frames", [rec.WORLD_FRAME], "frame_ids accepted on paths and arrangements"))
+        max_age_s = declare("max_age_s", 2.0, "stamped input older than this is stale (zero stamps count as unstamped)",
+                            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)])
+        self.rules = GoalRules(frames=frames, stamp=StampPolicy(max_age_s=max_age_s, max_future_s=0.5))
+        self.loop = PlannerLoop(PlannerConfig(success_distance, max(1, round(timeout_s * control_hz)), stop_on_miss))
+        self.cubes: np.ndarray | None = None  # (C, 3) every cube after the latest step
+        self.published_goal: tuple[int, tuple[float, ...]] | None = None
+        self.published_cube: int | None = None
+
+        self.pub_goal = self.create_publisher(PoseStamped, rec.GOAL, qos(rec.GOAL))
+        self.pub_cube = self.create_publisher(Int64, rec.ACTIVE_CUBE, qos(rec.ACTIVE_CUBE))
+        self.pub_status = self.create_publisher(DiagnosticArray, rec.PLANNER_STATUS, qos(rec.PLANNER_STATUS))
+        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
+        self.create_subscription(Path, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
+        self.create_subscription(PoseArray, rec.ARRANGEMENT, self.on_arrangement, qos(rec.ARRANGEMENT))
+        self.create_subscription(PoseArray, rec.OBJECT_POSES, self.on_cube_poses, qos(rec.OBJECT_POSES))
+        self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
+        self.get_logger().info(f"waypoint_planner ready: {timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}")
+
+    # ------------------------------------------------------------------ callbacks
+    def on_waypoints(self, msg: Path) -> None:
+        poses = np.array([m.pose_to_array(p.pose) for p in msg.poses]).reshape(-1, 7)
+        try:
+            points, _ = validate_path(poses[:, :3], poses[:, 3:], [p.header.frame_id for p in msg.poses],
+                                      frame_id=msg.header.frame_id, stamp_ns=stamp_ns(msg.header.stamp),
+                                      now_ns=self.now_ns(), rules=self.rules)
+        except InvalidMessage as error:
+            self.reject(f"rejected path: {error}")
+            return
+        if not len(points):
+            self.loop.cancel("cancelled by an empty path: holding the arm")
+        else:
+            self.loop.follow(points)
+        self.get_logger().info(self.loop.reason)
+        self.publish_changes()
+
+    def on_arrangement(self, msg: PoseArray) -> None:
+        if self.cubes is None:
+            self.reject("rejected arrangement: no cube poses received yet")
+            return
+        poses = np.array([m.pose_to_array(p) for p in msg.poses]).reshape(-1, 7)
+        try:
+            slots = validate_arrangement(poses[:, :3], n_cubes=len(self.cubes), frame_id=msg.header.frame_id,
+                                         stamp_ns=stamp_ns(msg.header.stamp), now_ns=self.now_ns(), rules=self.rules)
+            self.loop.arrange(slots, self.cubes)
+        except (InvalidMessage, ValueError) as error:
+            self.reject(f"rejected arrangement: {error}")
+            return
+        self.get_logger().info(self.loop.reason)
+        self.publish_changes()
+
+    def on_cube_poses(self, msg: PoseArray) -> None:
+        cubes = np.array([m.pose_to_array(p)[:3] for p in msg.poses]).reshape(-1, 3)
+        if not np.isfinite(cubes).all():
+            self.reject("dropped cube poses: not finite")
+            return
+        self.cubes = cubes
+        state = self.loop.state
+        self.loop.step(cubes)
+        if self.loop.state != state:
+            self.get_logger().info(f"plan {self.loop.plan_id} {self.loop.state}: {self.loop.reason}")
+        self.publish_changes()
+        self.publish_status(stamp_ns(msg.header.stamp))
+
+    def on_reset(self, msg: Int64) -> None:
+        self.loop.world_reset()
+
+    # ------------------------------------------------------------------ helpers
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def publish_changes(self) -> None:
+        """The active cube first (the observation must show it), then the goal, each only when it changed."""
+        if self.loop.active_cube != self.published_cube:
+            self.published_cube = self.loop.active_cube
+            msg = Int64()
+            msg.data = self.published_cube
+            self.pub_cube.publish(msg)
+        goal = self.loop.goal
+        if goal is None:
+            self.published_goal = None
+            return
+        key = (self.loop.plan_id, tuple(goal.tolist()))
+        if key != self.published_goal:
+            self.published_goal = key
+            self.pub_goal.publish(to_msg(PoseStamped, m.pose_stamped(self.now_ns(), goal, m.IDENTITY_QUAT)))
+
+    def publish_status(self, judged_stamp_ns: int) -> None:
+        status = self.loop.status()
+        level = _LEVEL.get(self.loop.state, m.OK)
+        text = f"{status.pop('state')}: {status.pop('reason')}"
+        self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(judged_stamp_ns, self.get_name(), level, text,
+                                                                       {"state": self.loop.state, **status})))
+
+    def reject(self, reason: str) -> None:
+        self.get_logger().error(reason)
+        self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.now_ns(), self.get_name(), m.ERROR, reason)))
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(WaypointPlannerNode, args if args is not None else sys.argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

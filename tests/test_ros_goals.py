@@ -1,0 +1,145 @@
+"""The goal layer on real rclpy: waypoint_planner + hrl_controller over sim and executor.
+
+One graph (real time, 20 Hz) runs the scenario in order: every input topic matches a
+ROS-default-QoS publisher (what `ros2 topic pub` makes); a Path sent through `slim ros send`
+starts a plan, the planner hands out its first goal and the controller picks skills; bad input
+of every kind is refused on /diagnostics while the plan runs on undisturbed; a new Path
+preempts; a waypoint times out; an empty Path cancels and stops the skill.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray, PoseStamped
+from nav_msgs.msg import Path
+from rclpy.qos import QoSProfile
+from std_msgs.msg import Float64MultiArray, Int64
+
+from slim_core.layout import OBS
+from slim_core.learning.networks import StatePhi
+from slim_core.learning.policy import SkillPolicy
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
+from slim_core.runtime.graph import node_environment
+from slim_ros.plumbing import qos, to_msg
+from ros_support import start_graph
+
+pytestmark = pytest.mark.ros
+
+ROS_DEFAULT_QOS = QoSProfile(depth=10)  # reliable, volatile, keep last 10: `ros2 topic pub`'s publisher
+TIMEOUT_S = 0.5  # per waypoint, simulated: 10 control steps
+
+
+def policy_with_phi(path) -> str:
+    """An untrained skill policy that carries a phi, so the zero-shot controller can run."""
+    base = SkillPolicy.untrained(seed=0)
+    torch.manual_seed(0)
+    phi = StatePhi(torch.as_tensor(OBS.indices(list(base.config.skill_input))), base.config.phi_hidden)
+    SkillPolicy(base.actor, base.obs_norm, base.config, "untrained, with phi", phi).save(path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def graph(tmp_path_factory):
+    policy = policy_with_phi(tmp_path_factory.mktemp("goals") / "policy.pt")
+    graph = start_graph({
+        "panda_sim": {"real_time_factor": 1.0, "seed": 1, "episode_steps": 100_000},
+        "skill_executor": {"policy_path": policy},
+        "hrl_controller": {"policy_path": policy, "steps_per_selection": 5},
+        "waypoint_planner": {"waypoint_timeout_s": TIMEOUT_S},
+    })
+    probe = graph.probe
+    graph.status, graph.skills, graph.goals = [], [], []
+    probe.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, graph.status.append, qos(rec.PLANNER_STATUS))
+    probe.create_subscription(Float64MultiArray, rec.SKILL, graph.skills.append, qos(rec.SKILL))
+    probe.create_subscription(PoseStamped, rec.GOAL, graph.goals.append, qos(rec.GOAL))
+    graph.pub = {name: probe.create_publisher(kind, name, ROS_DEFAULT_QOS)
+                 for name, kind in ((rec.WAYPOINTS, Path), (rec.GOAL, PoseStamped), (rec.ARRANGEMENT, PoseArray),
+                                    (rec.ACTIVE_CUBE, Int64), (rec.RESET, Int64), (rec.SKILL, Float64MultiArray))}
+    graph.spin_until(lambda: graph.status, 20, "a first planner status")
+    yield graph
+    graph.shutdown()
+
+
+def planner(graph) -> dict[str, str]:
+    """The values of the planner's latest status."""
+    return {v.key: v.value for v in graph.status[-1].status[0].values}
+
+
+def cube(graph) -> np.ndarray:
+    return OBS.get(graph.nodes["panda_sim"].loop.obs, "object_pos").copy()
+
+
+def path_msg(points, stamp_ns=0, frame_id="world") -> Path:
+    return to_msg(Path, m.path(stamp_ns, np.asarray(points, dtype=np.float64), frame_id))
+
+
+def test_every_input_topic_matches_a_ros_default_qos_publisher(graph):
+    # waypoints: planner + controller; goal, skill: controller / executor + this test's probe; reset: sim + planner
+    expected = {rec.WAYPOINTS: 2, rec.GOAL: 2, rec.ARRANGEMENT: 1, rec.ACTIVE_CUBE: 1, rec.RESET: 2, rec.SKILL: 2}
+    graph.spin_until(lambda: all(graph.pub[t].get_subscription_count() >= n for t, n in expected.items()), 10,
+                     "every node's subscription to match")
+    assert {t: graph.pub[t].get_subscription_count() for t in expected} == expected
+
+
+def test_a_path_from_slim_ros_send_starts_a_plan_and_the_controller_picks_skills(graph):
+    start = cube(graph)
+    points = ";".join(",".join(f"{v:.4f}" for v in start + [0.02 * k, 0.0, 0.0]) for k in range(1, 6))
+    sender = subprocess.Popen([sys.executable, "-m", "slim_core.cli", "ros", "send", "waypoints", points],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=node_environment())
+    graph.spin_until(lambda: sender.poll() is not None, 30, "slim ros send to finish")
+    assert sender.returncode == 0, sender.stderr.read()
+    assert "sent waypoints on /slim/waypoints (5 poses)" in sender.stdout.read()
+    graph.spin_until(lambda: planner(graph)["plan"] == "1", 5, "the planner to start plan 1")
+    chosen = lambda: [s.data for s in graph.skills if len(s.data)]  # noqa: E731 (an empty z stops when the plan ends)
+    graph.spin_until(lambda: len(chosen()) >= 2, 5, "the controller's skills")
+    assert all(len(z) == 6 and np.isclose(np.linalg.norm(z), 1.0) for z in chosen())
+
+
+def test_bad_input_is_refused_on_diagnostics_and_the_plan_runs_on(graph):
+    far = [[0.3, 0.2, 0.025], [0.7, -0.2, 0.025]]
+    graph.pub[rec.WAYPOINTS].publish(path_msg(far))  # a plan that will not finish during this test
+    graph.spin_until(lambda: planner(graph)["plan"] == "2", 5, "plan 2")
+    now = graph.probe.get_clock().now().nanoseconds
+    stale = path_msg(far, stamp_ns=now - 10 * 10**9)
+    nan = path_msg([[0.5, np.nan, 0.025]])
+    below = path_msg([[0.5, 0.0, -0.2]])
+    frame = path_msg(far, frame_id="map")
+    many = path_msg([[0.5, 0.0, 0.025]] * 101)
+    slots = to_msg(PoseArray, m.pose_array(0, np.array([[0.5, 0.0, 0.025, 1, 0, 0, 0]] * 2)))
+    cases = [(graph.pub[rec.WAYPOINTS], msg) for msg in (stale, nan, below, frame, many)] + [(graph.pub[rec.ARRANGEMENT], slots)]
+    for publisher, msg in cases:
+        publisher.publish(msg)
+    reasons = ["stale", "not finite", "below the table top", "unknown frame_id 'map'", "101 points, at most 100",
+               "arrangement has 2 poses, the world has 1 cubes"]
+    graph.spin_until(lambda: len(graph.probe.statuses("waypoint_planner")) >= len(reasons), 5, "six rejections")
+    messages = graph.probe.statuses("waypoint_planner")  # topics are not ordered with each other
+    assert all(sum(reason in message for message in messages) == 1 for reason in reasons), messages
+    graph.spin_for(0.1)
+    assert planner(graph)["plan"] == "2" and planner(graph)["state"] in ("active", "failed")
+    goal = graph.nodes["hrl_controller"].loop.goal
+    graph.pub[rec.GOAL].publish(to_msg(PoseStamped, m.pose_stamped(0, [0.5, 0.0, np.inf], m.IDENTITY_QUAT)))
+    graph.spin_until(lambda: any("not finite" in s for s in graph.probe.statuses("hrl_controller")), 5, "the controller's rejection")
+    assert graph.nodes["hrl_controller"].loop.goal is goal
+
+
+def test_a_waypoint_times_out_and_an_empty_path_cancels_and_stops_the_skill(graph):
+    graph.pub[rec.WAYPOINTS].publish(path_msg([[0.3, 0.2, 0.025]]))  # out of reach in 10 steps
+    graph.spin_until(lambda: planner(graph)["plan"] == "3", 5, "plan 3")
+    graph.spin_until(lambda: planner(graph)["state"] == "failed", 5, "the timeout")
+    assert planner(graph)["missed_points"] == "[0]"
+    graph.pub[rec.WAYPOINTS].publish(path_msg([[0.7, -0.2, 0.025]] * 3))
+    graph.spin_until(lambda: planner(graph)["plan"] == "4", 5, "plan 4")
+    graph.spin_until(lambda: graph.nodes["hrl_controller"].loop.state == "active", 5, "the controller on plan 4")
+    graph.skills.clear()
+    graph.pub[rec.WAYPOINTS].publish(path_msg(np.zeros((0, 3))))
+    graph.spin_until(lambda: planner(graph)["state"] == "idle", 5, "the cancel")
+    graph.spin_until(lambda: any(len(s.data) == 0 for s in graph.skills), 5, "the empty z that stops the executor")
+    assert graph.nodes["hrl_controller"].loop.state == "idle"
+    assert graph.nodes["skill_executor"].executor_core.skill is None
