@@ -140,3 +140,33 @@ def test_controller_times_out_and_cancel_stops_a_running_skill():
     loop.step(far)
     assert loop.cancel() is STOP and loop.state == IDLE
     assert loop.cancel() is None  # nothing running: nothing to stop
+
+
+def test_an_empty_skill_stops_the_executor():
+    from slim_core.learning.policy import SkillPolicy
+    from slim_core.runtime.executor import SkillExecutor
+
+    executor = SkillExecutor(SkillPolicy.untrained(seed=0))
+    executor.set_skill([1, 0, 0, 0, 0, 0])
+    assert executor.act(observation(POINTS[0])).shape == (7,)
+    assert executor.set_skill([]) is None
+    assert executor.act(observation(POINTS[0])) is None  # no skill: no command, the arm holds
+
+
+def test_send_builds_each_message_and_refuses_bad_input_in_one_line():
+    from slim_core.recording import topics as rec
+    from slim_core.runtime.sending import outgoing
+
+    straight = outgoing("waypoints", ["1"])  # row 1 of Table I, placed at the cube
+    assert straight.topic == rec.WAYPOINTS and straight.needs_cube and straight.msgtype == "nav_msgs/msg/Path"
+    poses = straight.build(5, np.array([0.5, 0.0, 0.025]))["poses"]
+    assert len(poses) == 5 and poses[0]["pose"]["position"]["x"] == pytest.approx(0.5 + 0.025)
+    assert len(outgoing("waypoints", ["0.5,0,0.025;0.55,0,0.025"]).build(5, None)["poses"]) == 2
+    assert outgoing("cancel", []).build(5, None)["poses"] == []
+    assert outgoing("reset", ["7"]).build(5, None) == {"data": 7}
+    assert len(outgoing("arrange", ["pyramid"]).build(5, None)["poses"]) == 3
+    for command, values, reason in [("waypoints", ["9"], "row 9 does not exist"), ("waypoints", ["0.5,0"], "three numbers"),
+                                    ("goal", ["0.5", "0", "-1"], "below the table"), ("arrange", ["tower"], "line|pyramid"),
+                                    ("reset", ["x"], "SEED"), ("jump", [], "unknown command")]:
+        with pytest.raises(ValueError, match=reason):
+            outgoing(command, values)
