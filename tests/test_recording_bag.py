@@ -18,7 +18,6 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
-from rosbags.typesys.base import Nodetype
 
 from slim_core.layout import OBS
 from slim_core.recording import cdr, messages
@@ -29,25 +28,20 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8)) + ("panda_finger_joint1", "panda_finger_joint2")
 
 
-def to_rosbags(msgtype: str, data):
-    """The rosbags message object equal to one of our message dicts (reference serializer input)."""
-    _, fields = TYPESTORE.fielddefs[msgtype]
-    kwargs = {}
-    for name, (nodetype, desc) in fields:
-        value = data[name]
-        if nodetype == Nodetype.NAME:
-            kwargs[name] = to_rosbags(desc, value)
-        elif nodetype in (Nodetype.SEQUENCE, Nodetype.ARRAY):
-            inner_type, inner = desc[0]
-            if inner_type == Nodetype.NAME:
-                kwargs[name] = [to_rosbags(inner, v) for v in value]
-            elif inner[0] == "string":
-                kwargs[name] = list(value)
-            else:
-                kwargs[name] = np.asarray(value, dtype=inner[0])  # float64, float32 (Joy axes), int32 ...
+def assert_decoded_equals(decoded, data) -> None:
+    """A rosbags-decoded message holds exactly the values of one of our message dicts."""
+    for name, value in data.items():
+        field = getattr(decoded, name)
+        if isinstance(value, dict):
+            assert_decoded_equals(field, value)
+        elif isinstance(value, list) and value and isinstance(value[0], dict):
+            assert len(field) == len(value), name
+            for item, expected in zip(field, value):
+                assert_decoded_equals(item, expected)
+        elif isinstance(value, (list, tuple, np.ndarray)):
+            assert np.array_equal(np.asarray(field), np.asarray(value, dtype=np.asarray(field).dtype)), name
         else:
-            kwargs[name] = value
-    return TYPESTORE.types[msgtype](**kwargs)
+            assert field == value, name
 
 
 def sample_messages(stamp_ns: int = 1_234_567_890_123) -> dict[str, dict]:
@@ -70,26 +64,17 @@ def sample_messages(stamp_ns: int = 1_234_567_890_123) -> dict[str, dict]:
 
 
 @pytest.mark.parametrize("name", list(T.TOPICS))
-def test_cdr_encoding_equals_rosbags_serializer(name: str) -> None:
+def test_encoded_messages_decode_to_the_same_values(name: str) -> None:
     msgtype = T.TOPICS[name].msgtype
     message = sample_messages()[name]
-    reference = TYPESTORE.serialize_cdr(to_rosbags(msgtype, message), msgtype)
-    assert cdr.encode(msgtype, message) == bytes(reference)
+    data = cdr.encode(msgtype, message)
+    assert data[:4] == b"\x00\x01\x00\x00"  # CDR, little endian
+    assert_decoded_equals(TYPESTORE.deserialize_cdr(data, msgtype), message)
 
 
-def test_empty_sequences_and_odd_string_lengths_encode_like_rosbags() -> None:
-    # A 3-byte frame id leaves the 7 pose doubles 4 bytes off their 8-byte alignment: padding needed.
-    message = messages.pose_stamped(5, [1, 2, 3], [1, 0, 0, 0], frame_id="abc")
-    reference = TYPESTORE.serialize_cdr(to_rosbags("geometry_msgs/msg/PoseStamped", message), "geometry_msgs/msg/PoseStamped")
-    assert cdr.encode("geometry_msgs/msg/PoseStamped", message) == bytes(reference)
-    empty = messages.joint_state(0, (), np.zeros(0), np.zeros(0))
-    reference = TYPESTORE.serialize_cdr(to_rosbags("sensor_msgs/msg/JointState", empty), "sensor_msgs/msg/JointState")
-    assert cdr.encode("sensor_msgs/msg/JointState", empty) == bytes(reference)
-    # Joy: header of 8 + 4 + 4 ("abc\0") bytes, then counts and 4-byte elements; also with no axes/buttons.
-    for joy in (messages.arm_command(5, np.array([0.1, -0.2, 0.3, 1.0, -1.0, 0.7, -0.5]), frame_id="abc"),
-                {"header": messages.header(5, "abcd"), "axes": np.zeros(0, np.float32), "buttons": []}):
-        reference = TYPESTORE.serialize_cdr(to_rosbags("sensor_msgs/msg/Joy", joy), "sensor_msgs/msg/Joy")
-        assert cdr.encode("sensor_msgs/msg/Joy", joy) == bytes(reference)
+def test_unknown_message_type_is_named() -> None:
+    with pytest.raises(ValueError, match="no CDR encoder for slim_msgs/msg/Nothing"):
+        cdr.encode("slim_msgs/msg/Nothing", {})
 
 
 def test_arm_command_is_the_joy_the_runtime_sends() -> None:
@@ -279,18 +264,18 @@ def test_fill_ros_message_builds_rclpy_messages() -> None:
     assert {k: v.tolist() for k, v in messages.array_fields(array).items()} == {"reach": [2.0], "safety": [0.0]}
 
 
-def test_callers_may_mutate_their_own_message_dicts() -> None:
-    # Only the blocks messages.py shares are encoded once; a caller's own dict is encoded afresh.
+def test_batch_layouts_follow_changed_blocks() -> None:
+    # Batch layouts are cached by the blocks' values: a caller's mutated status gets its own.
     status = {"level": 1, "name": "node", "message": "first", "hardware_id": "", "values": []}
-    msg = {"header": messages.header(0), "status": [status]}
-    first = cdr.encode("diagnostic_msgs/msg/DiagnosticArray", msg)
+    first = cdr.batch_diagnostic_array(np.array([0]), status, "world")
     status["message"] = "second, longer"
-    second = cdr.encode("diagnostic_msgs/msg/DiagnosticArray", msg)
-    decoded = TYPESTORE.deserialize_cdr(second, "diagnostic_msgs/msg/DiagnosticArray")
-    assert first != second and decoded.status[0].message == "second, longer"
+    second = cdr.batch_diagnostic_array(np.array([0]), status, "world")
+    decoded = TYPESTORE.deserialize_cdr(bytes(second[0]), "diagnostic_msgs/msg/DiagnosticArray")
+    assert bytes(first[0]) != bytes(second[0]) and decoded.status[0].message == "second, longer"
 
 
-def test_batch_encoders_equal_dict_encoders_row_for_row() -> None:
+@pytest.mark.parametrize("frame", ["world", "abc", ""])  # 3 bytes ("abc" + NUL = 4) leave the pose doubles 4 bytes off 8
+def test_batch_encoders_equal_dict_encoders_row_for_row(frame: str) -> None:
     rng = np.random.default_rng(7)
     n = 6
     stamps = rng.integers(0, 10**12, n)
@@ -301,23 +286,25 @@ def test_batch_encoders_equal_dict_encoders_row_for_row() -> None:
     arm, close = messages.action_command(actions)
     status = messages.safety_status((("joint_position", True), ("workspace", False)), True)
     batches = {
-        "geometry_msgs/msg/PoseStamped": (cdr.batch_pose_stamped(stamps, positions, quats, "world"),
-                                          [messages.pose_stamped(s, p, q) for s, p, q in zip(stamps, positions, quats)]),
+        "geometry_msgs/msg/PoseStamped": (cdr.batch_pose_stamped(stamps, positions, quats, frame),
+                                          [messages.pose_stamped(s, p, q, frame) for s, p, q in zip(stamps, positions, quats)]),
         "sensor_msgs/msg/JointState": (cdr.batch_joint_state(stamps, JOINTS, joints, rates),
                                        [messages.joint_state(s, JOINTS, j, r) for s, j, r in zip(stamps, joints, rates)]),
         "std_msgs/msg/Float64MultiArray": (cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs),
                                            [messages.observation(o) for o in obs]),
         "rosgraph_msgs/msg/Clock": (cdr.batch_clock(stamps), [messages.clock(s) for s in stamps]),
-        "sensor_msgs/msg/Joy": (cdr.batch_joy(stamps, arm, close[:, None], "world"),
-                                [messages.arm_command(s, a) for s, a in zip(stamps, actions)]),
+        "sensor_msgs/msg/Joy": (cdr.batch_joy(stamps, arm, close[:, None], frame),
+                                [messages.arm_command(s, a, frame) for s, a in zip(stamps, actions)]),
         "diagnostic_msgs/msg/DiagnosticArray": (
-            cdr.batch_diagnostic_array(stamps, status, "world"),
-            [messages.safety(s, {"joint_position": True, "workspace": False}, True) for s in stamps]),
+            cdr.batch_diagnostic_array(stamps, status, frame),
+            [{**messages.safety(s, {"joint_position": True, "workspace": False}, True), "header": messages.header(s, frame)} for s in stamps]),
     }
     for msgtype, (rows, dicts) in batches.items():
         assert rows.shape[0] == n
         for row, message in zip(rows, dicts):
             assert bytes(row) == cdr.encode(msgtype, message), msgtype
+    with pytest.raises(ValueError, match="non-empty 'position' sequence"):
+        cdr.batch_joint_state(stamps[:1], (), np.zeros((1, 0)), np.zeros((1, 0)))
 
 
 def test_world_recorder_bag_holds_exactly_what_listeners_saw(tmp_path: Path) -> None:

@@ -1,9 +1,11 @@
 """A small MCAP writer whose per-message cost is a struct pack and two appends.
 
-The ``mcap`` package's writer builds a record object and several small writes per message
-(10-25 us each in CPython), a large share of a 1.5 ms world step when eight topics are
-recorded. This writer appends message records to a bytearray, keeps the message index as
-lists, and writes a zstd-compressed chunk plus its message indexes on ``flush_chunk``. Schema
+The ``mcap`` package's writer builds a record object and several small writes per message:
+3.75 us a message measured on a quiet machine (6.6 us on a loaded 2-core one), where this
+writer takes about 1 us (and ``add_messages`` writes a whole batch at once); with eight
+topics that is 30 us against 8 us of a 1.5 ms world step. It appends message records to a
+bytearray, keeps the message index as lists, and writes a zstd-compressed chunk plus its
+message indexes on ``flush_chunk``. Schema
 and channel records go straight into the data section when registered, so every written chunk
 is readable after a crash. The summary section (schemas, channels, statistics, chunk indexes,
 summary offsets) uses the ``mcap`` package's record classes. Spec: https://mcap.dev/spec.

@@ -19,7 +19,6 @@ from typing import Any
 import numpy as np
 
 from slim_core.layout import ACTION, OBS
-from slim_core.recording import cdr
 from slim_core.recording.topics import WORLD_FRAME
 
 Msg = dict[str, Any]
@@ -97,10 +96,9 @@ def float64_array(values: np.ndarray, fields: Sequence[tuple[str, int]]) -> Msg:
 
 @cache
 def array_layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
-    """One shared, read-only layout dict per field table, its CDR bytes encoded once."""
+    """One shared, read-only layout dict per field table."""
     dims = [{"label": label, "size": size, "stride": size} for label, size in fields]
-    layout = cdr.freeze({"dim": dims, "data_offset": 0}, cdr.encode_layout)
-    return {"layout": layout, "size": sum(size for _, size in fields)}
+    return {"layout": {"dim": dims, "data_offset": 0}, "size": sum(size for _, size in fields)}
 
 
 def observation(obs: np.ndarray) -> Msg:
@@ -150,7 +148,7 @@ def safety(stamp_ns: int, constraints: Mapping[str, bool], unsafe: bool) -> Msg:
 
 @cache
 def safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
-    """One shared, read-only status dict per combination, its CDR bytes encoded once."""
+    """One shared, read-only status dict per combination."""
     fired = [name for name, value in flags if value]
     values = [{"key": UNSAFE_KEY, "value": str(unsafe).lower()}]
     values += [{"key": name, "value": str(value).lower()} for name, value in flags]
@@ -161,7 +159,7 @@ def safety_status(flags: tuple[tuple[str, bool], ...], unsafe: bool) -> Msg:
         "hardware_id": "panda",
         "values": values,
     }
-    return cdr.freeze(status, cdr.encode_status)
+    return status
 
 
 def node_status(stamp_ns: int, node: str, level: int, message: str, values: Mapping[str, str] | None = None) -> Msg:
