@@ -115,3 +115,11 @@ def test_rollout_refuses_a_world_that_would_reset_mid_run():
     world = PandaWorld(WorldConfig(episode_steps=20), n_envs=1, seed=0)
     with pytest.raises(ValueError, match="must last the rollout"):
         goal_conditioned_rollout(world, SkillPolicy.untrained(), _CountingSelector(), FixedGoals(np.zeros((1, 3))), max_steps=50)
+
+
+def test_the_policy_phi_snapshot_equals_the_spectrally_normalized_module():
+    policy = _policy_with_phi()
+    obs = np.random.default_rng(2).normal(size=(5, 42))
+    with torch.no_grad():
+        expected = policy.phi.module(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
+    np.testing.assert_array_equal(policy.phi(obs), expected)

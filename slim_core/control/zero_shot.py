@@ -48,7 +48,8 @@ class ZeroShotSelector:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
             raise ValueError(f"observations must be (N, {OBS_DIM}), got {obs.shape}")
-        direction = self.phi(self.goal_states(obs, goal)) - self.phi(obs)
+        phi_goal, phi_now = np.split(self.phi(np.concatenate([self.goal_states(obs, goal), obs])), 2)  # one batched call
+        direction = phi_goal - phi_now
         norm = np.linalg.norm(direction, axis=1, keepdims=True)
         # phi(s_goal) == phi(s): already there as far as phi can tell; any skill is as good.
         fallback = np.eye(SKILL_DIM)[0]

@@ -27,18 +27,35 @@ def default_policy_path() -> Path:
     return REPO_ROOT / "policies" / "slim" / "policy.pt"
 
 
+def _plain_copy(layer: torch.nn.Module) -> torch.nn.Module:
+    """A spectrally normalized Linear as a plain Linear with its current normalized weight."""
+    if not isinstance(layer, torch.nn.Linear):
+        return layer
+    plain = torch.nn.Linear(layer.in_features, layer.out_features)
+    plain.weight.copy_(layer.weight)
+    plain.bias.copy_(layer.bias)
+    return plain
+
+
 class SkillEmbedding:
     """phi of a skill policy as a numpy map: raw observations (N, 42) -> (N, 6), 1-Lipschitz."""
 
     def __init__(self, module: StatePhi) -> None:
         self.module = module
+        # A snapshot for acting: W / sigma_max(W) baked into plain weights once (an exact SVD per layer
+        # per call cost ~40 ms a call on 2 cores); build a new SkillEmbedding after phi trains on.
+        with torch.no_grad():
+            self._frozen = torch.nn.Sequential(*(_plain_copy(layer) for layer in module.net))
+
+    def _forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self._frozen(obs[..., self.module.input_indices])
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
         if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
             raise ValueError(f"phi expects observations (N, {OBS_DIM}), got {obs.shape}")
-        return self.module(torch.from_numpy(obs)).double().numpy()
+        return self._forward(torch.from_numpy(obs)).double().numpy()
 
 
 class SkillPolicy:
