@@ -170,3 +170,23 @@ def test_send_builds_each_message_and_refuses_bad_input_in_one_line():
                                     ("reset", ["x"], "SEED"), ("jump", [], "unknown command")]:
         with pytest.raises(ValueError, match=reason):
             outgoing(command, values)
+
+
+def test_rerun_view_draws_waypoints_with_reach_spheres_cancel_stop_and_the_planner_state(tmp_path):
+    import rerun as rr
+
+    from slim_core.recording.rerun_view import RerunLogger, finish_recording, open_recording
+    from slim_core.world.model import SceneSpec, build_model
+
+    rrd = tmp_path / "view.rrd"
+    rec = open_recording(rrd)
+    logger = RerunLogger(rec, build_model(SceneSpec()))
+    logger.set_time(1)
+    logger.log_waypoints(POINTS)
+    logger.log_planner_state(ACTIVE, "active: following 3 waypoints")
+    logger.log_skill(np.zeros(0))
+    logger.log_waypoints(np.zeros((0, 3)))
+    logger.log_planner_state(IDLE, "idle: cancelled")
+    finish_recording(rec)
+    entities = set(rr.chunk.RrdReader(rrd).store().schema().entity_paths())
+    assert {"/world/waypoints/reach", "/world/waypoints/points", "/planner/state", "/events"} <= entities

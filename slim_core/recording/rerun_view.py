@@ -9,8 +9,11 @@ Entity paths:
   world/table, world/panda/<body>/<geom>   scene geometry (static; bodies move by transform)
   world/cubes/cube<k>                      cubes
   world/ee, world/trajectories/{ee,cube}/skill<k>   tool point and trajectories, one colour per skill
-  world/goal, world/waypoints              current goal and the trajectory's waypoints
+  world/goal, world/waypoints              current goal and the trajectory's waypoints (with the
+                                           5 cm spheres within which a point counts as reached)
   rewards/<component>, safety/unsafe, safety/<constraint>, goal/distance   time series
+  planner/state                            the waypoint planner's state (0 idle, 1 active,
+                                           2 reached, 3 failed; ROS runs), its changes as events
   skill/z                                  the 6 skill coordinates
   events                                   text log: skill switches, unsafe states, goals reached,
                                            warnings and errors from /diagnostics (ROS runs)
@@ -30,11 +33,13 @@ import rerun.blueprint as rrb
 from slim_core.recording import messages
 from slim_core.recording import topics as T
 from slim_core.recording.bag import BagReader
+from slim_core.runtime.planner_loop import ACTIVE, FAILED, IDLE, REACHED
 
 APP_ID = "slim"
 REQUIRED_TOPICS = (T.JOINT_STATES, T.OBJECT_POSE)  # what a bag needs for the view
 TIMELINE = "sim_time"
 WAYPOINT_REACHED = 0.05  # m, the paper's success distance
+PLANNER_STATES = (IDLE, ACTIVE, REACHED, FAILED)  # planner/state plots the index
 # Distinct colours for consecutive skills (tab10).
 PALETTE = np.array(
     [[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [148, 103, 189],
@@ -107,6 +112,7 @@ class RerunLogger:
         self._skill_index = -1
         self._trajectories: dict[str, list[np.ndarray]] = {"ee": [], "cube": []}
         self._goal: np.ndarray | None = None
+        self._planner_state: str | None = None
         self._goal_reached = False
         self._unsafe = False
         self._log_scene()
@@ -183,6 +189,11 @@ class RerunLogger:
         z = np.asarray(z, dtype=np.float64)
         if self._skill is not None and np.array_equal(z, self._skill):
             return
+        if not z.size:  # the controller's stop: no skill, the arm holds
+            self._flush_trajectories()
+            self._skill = z
+            self.event("skill stopped: the arm holds")
+            return
         self._flush_trajectories()
         self._skill, self._skill_index = z, self._skill_index + 1
         self.rec.log("skill/z", rr.Scalars(z))
@@ -207,11 +218,24 @@ class RerunLogger:
         self.event(f"new goal {np.round(self._goal, 3).tolist()}")
 
     def log_waypoints(self, points: np.ndarray) -> None:
-        points = np.asarray(points, dtype=np.float64)
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if not len(points):  # an empty Path cancels
+            for entity in ("world/waypoints", "world/waypoints/points", "world/waypoints/reach"):
+                self.rec.log(entity, rr.Clear(recursive=False))
+            self.event("waypoints cancelled")
+            return
         self.rec.log("world/waypoints", rr.LineStrips3D([points], colors=[[255, 215, 0]], radii=0.003))
         self.rec.log("world/waypoints/points", rr.Points3D(points, radii=0.012, colors=[[255, 215, 0]],
                                                            labels=[str(i) for i in range(len(points))]))
+        self.rec.log("world/waypoints/reach", rr.Ellipsoids3D(centers=points, half_sizes=np.full_like(points, WAYPOINT_REACHED),
+                                                              colors=[[255, 215, 0, 40]], fill_mode="solid"))
         self.event(f"trajectory of {len(points)} waypoints")
+
+    def log_planner_state(self, state: str, text: str) -> None:
+        self.rec.log("planner/state", rr.Scalars(float(PLANNER_STATES.index(state)) if state in PLANNER_STATES else np.nan))
+        if state != self._planner_state:
+            self._planner_state = state
+            self.event(f"planner {text}", level="WARN" if state == "failed" else "INFO")
 
     def event(self, text: str, level: str = "INFO") -> None:
         self.rec.log("events", rr.TextLog(text, level=level))
@@ -308,7 +332,14 @@ _HANDLERS = {
     T.GOAL: lambda lg, m, _: lg.log_goal(messages.point_to_array(m.pose.position)),
     T.WAYPOINTS: lambda lg, m, _: lg.log_waypoints(np.array([messages.point_to_array(p.pose.position) for p in m.poses])),
     T.DIAGNOSTICS: lambda lg, m, _: _diagnostics(lg, m),
+    T.PLANNER_STATUS: lambda lg, m, _: _planner_status(lg, m),
 }
+
+
+def _planner_status(logger: RerunLogger, msg) -> None:
+    for status in msg.status:
+        state = next((v.value for v in status.values if v.key == "state"), "")
+        logger.log_planner_state(state, status.message)
 
 
 def _diagnostics(logger: RerunLogger, msg) -> None:
