@@ -3,6 +3,10 @@ installed ROS message packages' .msg files, field by field."""
 
 from __future__ import annotations
 
+import os
+import sys
+from pathlib import Path
+
 import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -10,6 +14,17 @@ from slim_core.recording import schemas
 from slim_core.recording.topics import MSGTYPES, RUNTIME_TOPICS, TOPICS
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def installed_msg_file(msgtype: str) -> Path:
+    """The .msg file of ``msgtype`` in the venv's or AMENT_PREFIX_PATH's ``share/<pkg>/msg``."""
+    pkg, kind, name = msgtype.split("/")
+    prefixes = [Path(sys.prefix)] + [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    for prefix in prefixes:
+        path = prefix / "share" / pkg / kind / f"{name}.msg"
+        if path.is_file():
+            return path
+    pytest.fail(f"{msgtype}: no installed {pkg}/{kind}/{name}.msg (install ros-jazzy-common-interfaces)")
 
 
 @pytest.mark.parametrize("msgtype", MSGTYPES)
@@ -27,7 +42,7 @@ def test_schema_matches_rosbags_jazzy_typestore(msgtype: str) -> None:
 def test_schema_matches_installed_msg_files(msgtype: str) -> None:
     ours = schemas.parse_schema(schemas.schema_text(msgtype), msgtype)
     for name, fielddefs in ours.items():
-        installed = schemas.installed_msg_file(name).read_text()
+        installed = installed_msg_file(name).read_text()
         assert get_types_from_msg(installed, name)[name] == fielddefs, name
 
 

@@ -5,29 +5,25 @@ the texts of all types it depends on, in the concatenated form rosbag2 stores in
 records (a line of 80 ``=`` and ``MSG: pkg/Type`` before each dependency). The bag writer embeds
 these texts; the reader compares a bag's schemas with them field by field.
 
-Regenerate from the installed ROS message packages (``share/<pkg>/msg/*.msg``) with
-``python -m slim_core.recording.schemas --write``.
+Regenerate from rosbags' ROS 2 Jazzy type store (``typestore.generate_msgdef``) with
+``python -m slim_core.recording.schemas --write``; the tests check the stored texts against the
+installed ROS message packages' ``.msg`` files too.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import sys
 from functools import cache
 from pathlib import Path
 
-from rosbags.typesys import get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from slim_core.recording.topics import MSGTYPES, RUNTIME_TOPICS, TOPICS
 
 SCHEMA_DIR = Path(__file__).resolve().parents[2] / "msgs_schemas"
 SEPARATOR = "=" * 80
-_BUILTIN_TYPES = {
-    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-    "int32", "uint32", "int64", "uint64", "string", "wstring",
-}
 
 # Field definitions as rosbags' parser returns them: {type name: (constants, fields)}.
 Fielddefs = dict[str, tuple[list, list]]
@@ -101,58 +97,13 @@ def check_schema(text: str, msgtype: str) -> None:
         raise SchemaError(f"schema mismatch: {problems[0]}")
 
 
-# --- generation from the installed ROS message packages -------------------------------------
-
-
-def installed_msg_dirs() -> list[Path]:
-    """``share`` folders that may hold ``<pkg>/msg/*.msg``: the venv's and AMENT_PREFIX_PATH's."""
-    prefixes = [Path(sys.prefix)] + [Path(p) for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    return [prefix / "share" for prefix in prefixes if (prefix / "share").is_dir()]
-
-
-def installed_msg_file(msgtype: str) -> Path:
-    pkg, kind, name = msgtype.split("/")
-    for share in installed_msg_dirs():
-        path = share / pkg / kind / f"{name}.msg"
-        if path.is_file():
-            return path
-    raise SchemaError(f"{msgtype}: no installed {pkg}/{kind}/{name}.msg (install ros-jazzy-common-interfaces)")
-
-
-def _dependencies(msg_text: str, msgtype: str) -> list[str]:
-    """Message types used by the fields of one .msg text, in order of appearance."""
-    pkg = msgtype.split("/")[0]
-    deps = []
-    for line in msg_text.splitlines():
-        line = line.split("#", 1)[0].strip()
-        if len(line.split()) < 2 or "=" in line.replace("<=", ""):
-            continue  # blank, comment or constant
-        base = re.sub(r"\[.*\]$", "", line.split()[0]).split("<=")[0]
-        if base in _BUILTIN_TYPES:
-            continue
-        if base == "Header":
-            deps.append("std_msgs/msg/Header")
-        elif "/" in base:
-            dep_pkg, _, dep_name = base.rpartition("/")
-            deps.append(f"{dep_pkg.split('/')[0]}/msg/{dep_name}")
-        else:
-            deps.append(f"{pkg}/msg/{base}")
-    return deps
+# --- generation ----------------------------------------------------------------------------
 
 
 def generate_schema(msgtype: str) -> str:
-    """The concatenated ros2msg text of ``msgtype`` from the installed .msg files."""
-    order, stack, texts = [], [msgtype], {}
-    while stack:  # depth-first, each type once, in order of first use
-        current = stack.pop(0)
-        if current in texts:
-            continue
-        texts[current] = installed_msg_file(current).read_text()
-        order.append(current)
-        stack = [d for d in _dependencies(texts[current], current) if d not in texts] + stack
-    blocks = [texts[order[0]].rstrip("\n") + "\n"]
-    blocks += [f"{SEPARATOR}\nMSG: {short_name(t)}\n{texts[t].rstrip(chr(10))}\n" for t in order[1:]]
-    return "".join(blocks)
+    """The concatenated ros2msg text of ``msgtype``, as rosbags' ROS 2 Jazzy type store writes it."""
+    text, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(msgtype, ros_version=2)
+    return text
 
 
 def topics_table() -> str:
@@ -189,7 +140,7 @@ def write_all(root: Path = SCHEMA_DIR) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--write", action="store_true", help="regenerate msgs_schemas/ from the installed .msg files")
+    parser.add_argument("--write", action="store_true", help="regenerate msgs_schemas/ from rosbags' Jazzy type store")
     args = parser.parse_args(argv)
     if not args.write:
         parser.print_help()
