@@ -69,15 +69,18 @@ def _policy_with_phi() -> SkillPolicy:
 
 
 def test_make_selector_finds_zero_shot_and_refuses_what_cannot_work():
-    assert isinstance(make_selector("zero_shot", _policy_with_phi()), ZeroShotSelector)
+    policy = _policy_with_phi()
+    assert isinstance(make_selector("zero_shot", policy), ZeroShotSelector)
     with pytest.raises(ValueError, match="has no phi, which the zero-shot controller needs"):
         make_selector("zero_shot", SkillPolicy.untrained())
     with pytest.raises(ValueError, match="unknown controller 'mpc'"):
-        make_selector("mpc", _policy_with_phi())
+        make_selector("mpc", policy)
+    with pytest.raises(ValueError, match="unknown controller 'rollout'"):
+        make_selector("rollout", policy)
     with pytest.raises(ValueError, match="takes no argument"):
-        make_selector("zero_shot:3", _policy_with_phi())
+        make_selector("zero_shot:3", policy)
     with pytest.raises(ValueError, match="unknown task"):
-        make_selector("zero_shot", _policy_with_phi(), task="stacking")
+        make_selector("zero_shot", policy, task="stacking")
 
 
 class _CountingSelector:
