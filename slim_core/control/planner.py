@@ -55,15 +55,16 @@ class WaypointPlanner:
         config: PlannerConfig = PlannerConfig(),
         object_of_point: np.ndarray | list[np.ndarray] | None = None,
     ) -> None:
-        per_world = [waypoints] if isinstance(waypoints, np.ndarray) and waypoints.ndim == 2 else list(waypoints)
+        one_world = isinstance(waypoints, np.ndarray) and waypoints.ndim == 2
+        per_world = [waypoints] if one_world else list(waypoints)
         if not per_world:
             raise ValueError("no waypoints: give a (P, 3) array or one per world")
         per_world = [validate_goal_positions(validate_points(w, what=f"waypoints of world {i}"), what=f"world {i} waypoint") for i, w in enumerate(per_world)]
         if object_of_point is None:
             objects = [np.zeros(len(w), dtype=np.int64) for w in per_world]
         else:
-            objects = [np.asarray(o, dtype=np.int64) for o in ([object_of_point] if len(per_world) == 1 and np.ndim(object_of_point) == 1 else object_of_point)]
-            if len(objects) != len(per_world) or any(o.shape != (len(w),) for o, w in zip(objects, per_world)) or any((o < 0).any() for o in objects):
+            objects = [np.asarray(o, dtype=np.int64) for o in ([object_of_point] if one_world else object_of_point)]
+            if len(objects) != len(per_world) or any(o.shape != (len(w),) or (o < 0).any() for o, w in zip(objects, per_world)):
                 raise ValueError("object_of_point must give one cube index >= 0 per waypoint")
         self.config = config
         self.n_envs = len(per_world)
