@@ -8,7 +8,7 @@ contact sensor and the monitor recomputes from joint angles (``SelfCollisionChec
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -44,6 +44,20 @@ class SafetyConfig:
         if np.any(np.asarray(self.workspace_low) >= np.asarray(self.workspace_high)):
             raise ValueError("workspace_low must be below workspace_high on every axis")
 
+    def tightened(self, distance_m: float, angle_rad: float, speed_fraction: float) -> "SafetyConfig":
+        """The same constraints with a safety margin: the workspace shrunk by ``distance_m`` on
+        every side, the joint margin widened by ``angle_rad``, speed limits scaled by
+        ``speed_fraction`` (< 1)."""
+        return replace(
+            self,
+            joint_margin=self.joint_margin + angle_rad,
+            joint_velocity_fraction=self.joint_velocity_fraction * speed_fraction,
+            ee_linear_speed_max=self.ee_linear_speed_max * speed_fraction,
+            ee_angular_speed_max=self.ee_angular_speed_max * speed_fraction,
+            workspace_low=tuple(np.asarray(self.workspace_low) + distance_m),
+            workspace_high=tuple(np.asarray(self.workspace_high) - distance_m),
+        )
+
 
 class SafetyChecker:
     """Evaluates every constraint on a batch of observations."""
@@ -74,6 +88,15 @@ class SafetyChecker:
                 | (np.linalg.norm(OBS.get(obs, "ee_angvel"), axis=-1) > self.config.ee_angular_speed_max)
             ),
             "workspace": np.any((ee < self._ws_low) | (ee > self._ws_high), axis=-1),
+        }
+
+    def position_depth(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """How far (N, 42) states are outside the position constraints, 0 inside:
+        {"joint_position": (N,) rad summed over joints, "workspace": (N,) m summed over axes}."""
+        outside = lambda x, low, high: (np.maximum(low - x, 0) + np.maximum(x - high, 0)).sum(axis=-1)  # noqa: E731
+        return {
+            "joint_position": outside(OBS.get(obs, "joint_pos")[..., :7], self._q_low, self._q_high),
+            "workspace": outside(OBS.get(obs, "ee_pos"), self._ws_low, self._ws_high),
         }
 
 

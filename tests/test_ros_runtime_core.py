@@ -10,7 +10,7 @@ from slim_core.recording import topics as rec
 from slim_core.recording.messages import action_command
 from slim_core.runtime import netns
 from slim_core.runtime.graph import node_command, ros_value
-from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, CommandWatchdog, SafetyMonitor, hold_action
+from slim_core.runtime.monitor import FORWARD, REPLACE, CommandWatchdog, SafetyMonitor, hold_action
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.topics import GRAPH, graph_table
 from slim_core.runtime.validation import (
@@ -79,6 +79,7 @@ def test_skill_is_normalized_and_degenerate_skills_rejected():
 
 
 # ---------------------------------------------------------------- the monitor
+# (its adversarial tests are in test_safety_monitor.py)
 @pytest.fixture(scope="module")
 def world():
     world = PandaWorld(WorldConfig(), n_envs=1, seed=0)
@@ -88,7 +89,7 @@ def world():
 
 @pytest.fixture()
 def monitor(world):
-    monitor = SafetyMonitor.for_world(world.model, world.config)
+    monitor = SafetyMonitor.for_world(world.config)
     monitor.observe(world.reset(seed=0)[0])
     return monitor
 
@@ -99,39 +100,10 @@ def test_ready_pose_is_safe_and_small_commands_pass(monitor):
     assert decision.kind == FORWARD and decision.scale == 1.0 and decision.fired == ()
 
 
-def test_too_fast_rotation_is_clamped_to_the_largest_safe_fraction(monitor):
-    # |omega| = max_delta_rot * |(1,1,1)| / control_dt = 0.1 * 1.732 / 0.05 = 3.46 rad/s > 2 (ee_angular_speed_max).
-    # At 0.5: 1.73 rad/s (safe); at 0.6: 2.08 rad/s (unsafe) -> the grid's largest safe fraction is 0.5.
-    decision = monitor.decide(np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, -1.0]))
-    assert decision.kind == CLAMP and "ee_velocity" in decision.fired
-    assert decision.scale == pytest.approx(0.5)
-    np.testing.assert_allclose(decision.action, [0, 0, 0, 0.5, 0.5, 0.5, -1.0])
-
-
-def test_too_fast_translation_is_clamped_until_every_constraint_holds(monitor):
-    # |v| = 0.03 * 1.732 / 0.05 = 1.039 m/s > 1.0 (ee_velocity alone would allow 0.9: 0.935 m/s); the
-    # joints needed for that tool speed also exceed their limits, so the fraction kept is smaller still.
-    decision = monitor.decide(np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0, -1.0]))
-    assert decision.kind == CLAMP and {"ee_velocity", "joint_velocity"} <= set(decision.fired)
-    assert 0.0 < decision.scale <= 0.9
-    kept = monitor.decide(decision.action)
-    assert kept.kind == FORWARD  # the clamped command itself passes
-
-
-def test_leaving_the_workspace_is_clamped(world, monitor):
-    obs = world.reset(seed=0)[0].copy()
-    OBS.get(obs, "ee_pos")[2] = 0.010  # 1 cm above the table; the workspace floor is 0.005 m
-    monitor.observe(obs)
-    # z' = 0.010 - 0.03 s >= 0.005  <=>  s <= 0.167: of the grid 1.0, 0.9, ... only 0.1 is safe.
-    decision = monitor.decide(np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]))
-    assert decision.kind == CLAMP and decision.fired == ("workspace",)
-    assert decision.scale == pytest.approx(0.1)
-
-
 def test_without_a_safe_fraction_the_command_is_replaced_by_a_hold(world):
-    monitor = SafetyMonitor.for_world(world.model, world.config, clamp_levels=2)  # only 1.0 and 0.0
+    monitor = SafetyMonitor.for_world(world.config, clamp_levels=2)  # only 1.0 and 0.0
     monitor.observe(world.reset(seed=0)[0])
-    decision = monitor.decide(np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]))
+    decision = monitor.decide(np.array([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]))
     assert decision.kind == REPLACE and decision.scale == 0.0
     np.testing.assert_array_equal(decision.action, hold_action(close_gripper=True))
 
@@ -143,18 +115,6 @@ def test_an_unsafe_state_is_reported_as_the_training_indicator_sees_it(world, mo
     expected = world.safety.evaluate(obs[None], np.array([False]))
     assert current == {name: bool(v[0]) for name, v in expected.items()}
     assert current["joint_velocity"] and not current["workspace"]
-
-
-def test_prediction_is_conservative_against_the_real_world(world, monitor):
-    # The OSC covers at most the commanded delta in one control step: the monitor predicts the full delta.
-    obs = world.reset(seed=0)[0]
-    action = np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
-    predicted = monitor._predictor.predict(obs, action[None])[0]
-    real = world.step(action[None]).obs[0]
-    moved_real = np.linalg.norm(OBS.get(real, "ee_pos") - OBS.get(obs, "ee_pos"))
-    moved_predicted = np.linalg.norm(OBS.get(predicted, "ee_pos") - OBS.get(obs, "ee_pos"))
-    assert moved_predicted == pytest.approx(0.03)
-    assert 0.005 < moved_real <= moved_predicted
 
 
 def test_watchdog_expires_after_the_timeout():
@@ -253,13 +213,3 @@ def test_readme_topic_table_is_the_graph_table():
     assert graph_table() in readme, "README's ROS 2 runtime table is stale: paste slim_core.runtime.topics.graph_table()"
 
 
-def test_outside_the_workspace_the_arm_may_go_back_but_not_further(world, monitor):
-    obs = world.reset(seed=0)[0].copy()
-    OBS.get(obs, "ee_pos")[2] = 0.002  # 3 mm below the workspace floor (0.005 m): already unsafe
-    assert monitor.observe(obs)["workspace"]
-    up = monitor.decide(np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0]))  # z' = 0.032: back inside
-    assert up.kind == FORWARD
-    sideways = monitor.decide(np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]))  # stays 3 mm out, no deeper
-    assert sideways.kind == FORWARD
-    down = monitor.decide(np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0]))  # any fraction goes deeper
-    assert down.kind == REPLACE and "workspace" in down.fired

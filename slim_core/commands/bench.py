@@ -9,7 +9,13 @@ import json
 import sys
 
 # Each module defines register(bench_subparsers); its command sets args.run(args) -> dict.
-BENCH_MODULES = ("slim_core.benchmarks.env", "slim_core.benchmarks.train", "slim_core.benchmarks.record", "slim_core.benchmarks.ros")
+BENCH_MODULES = (
+    "slim_core.benchmarks.env",
+    "slim_core.benchmarks.train",
+    "slim_core.benchmarks.record",
+    "slim_core.benchmarks.ros",
+    "slim_core.benchmarks.safety",
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

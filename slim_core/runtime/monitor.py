@@ -1,37 +1,45 @@
 """The safety monitor's decision: forward, clamp or replace each arm command.
 
-The monitor evaluates the same indicator I(s) as training (``slim_core.safety``) twice:
-on the state it observes now (reported as-is) and on the state one control step ahead
-under the command, predicted kinematically: the controller is asked to move the tool by
-the scaled delta, so the joints move by dq = J^+ dx (damped least squares) and the
-tool and joint velocities become displacement / control period. That prediction is
-conservative (the OSC covers at most the commanded delta in one step), so a command whose
-predicted state is safe is forwarded.
+The monitor predicts with a twin of the world (``BrakingPredictor``): a ``PandaWorld`` set
+to the observed state, joint and tool velocities included, plays the command for one
+control step and then holds, step after step, until the arm has braked. A command is
+safe when no state of that whole trajectory fires the training indicator I(s)
+(``slim_core.safety``) with tightened thresholds (``MonitorConfig``): the margins absorb
+what the observation does not carry (the finger servo's set point, the solver's warm start)
+and the last creep after the arm counts as braked.
+
+Why this holds: a forwarded command was judged together with the holds that follow it, so
+from the state it leads to, a hold is known to be safe. When the next command is unsafe,
+and no fraction of it is, the monitor sends that hold; a command the monitor lets through
+therefore never leads into an unsafe state (exactly so when the twin is the world, as in
+``slim bench safety``).
 
 Otherwise the arm delta is scaled down (clamped) to the largest fraction on a fixed grid
-whose predicted state is safe; when no fraction is, the command is replaced by a hold.
-
-A state can already be outside a position constraint (the tool below the workspace floor
-after a push, a joint inside its margin). There, a command counts as safe for that
-constraint when it does not go deeper (the violation depth, metres outside the box or
-radians past the margin, does not grow), so the arm can always be driven back; a hold
-never goes deeper.
+whose trajectory is safe; when no fraction is, the command is replaced by a hold. A state
+can already be outside a position constraint (the tool below the workspace floor after a
+push, a joint inside its margin). There, a trajectory counts as safe for that constraint
+when it goes no deeper than the state is now, so the arm can always be driven back.
+Anything the monitor cannot judge (no observation, NaN, a wrong shape, a prediction that
+comes out non-finite) is replaced by a hold: it fails closed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
-import mujoco
 import numpy as np
 
-from slim_core.layout import ACTION, OBS
-from slim_core.recording.messages import ARM_DIM
-from slim_core.safety import CONSTRAINTS, SafetyChecker, SelfCollisionChecker
-from slim_core.world import model as panda
-from slim_core.world.world import WorldConfig
+from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
+from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, SelfCollisionChecker
+from slim_core.world.world import PandaWorld, WorldConfig
 
 FORWARD, CLAMP, REPLACE = "forward", "clamp", "replace"
+POSITION_CONSTRAINTS = ("joint_position", "workspace")
+# Growth of a violation depth below this is rounding, not motion (m or rad).
+_DEPTH_TOLERANCE = 1e-6
+# An observed tool pose this far from the forward kinematics of the observed joints (m, or
+# quaternion distance) is not a state of this robot: the observation is refused.
+_POSE_TOLERANCE = 1e-3
 
 
 def hold_action(close_gripper: bool) -> np.ndarray:
@@ -41,58 +49,124 @@ def hold_action(close_gripper: bool) -> np.ndarray:
     return action
 
 
-class OneStepPredictor:
-    """Predicts the observation one control step ahead under candidate actions."""
+@dataclass(frozen=True)
+class MonitorConfig:
+    """How conservatively the monitor judges commands."""
 
-    # Damping of the least-squares inverse (m, rad): keeps dq bounded near singularities.
-    DAMPING = 1e-2
+    margin_distance_m: float = 0.002
+    """the workspace the prediction must stay in is this much smaller on every side (m)."""
+    margin_angle_rad: float = 0.01
+    """predicted joints must stay this much further from their limits than I(s) asks (rad)."""
+    speed_fraction: float = 0.95
+    """predicted joint and tool speeds must stay below this fraction of I(s)'s limits."""
+    max_brake_steps: int = 6
+    """holds played after the command (the arm brakes in 2-3); a trajectory whose arm has
+    not braked by then is unsafe."""
+    braked_joint_speed: float = 0.3
+    """the arm counts as braked when every joint is slower than this (rad/s: the posture
+    term may still turn the joints while the tool stands) ..."""
+    braked_tool_speed: float = 0.05
+    """... and the tool slower than this (m/s and rad/s)."""
+    settle_s: float = 1.0
+    """a braked arm still creeps while the controller's null-space posture term settles
+    (about a second, slowing down): the last predicted state, moved on by this much of its
+    joint and tool velocity, must satisfy the position constraints and be free of
+    self-collision too."""
+    clamp_levels: int = 11
+    """fractions of the requested arm delta tried when clamping: 1.0, 0.9, ..., 0.0 (the hold)."""
 
-    def __init__(self, model: mujoco.MjModel, config: WorldConfig) -> None:
-        self._model = model
-        self._data = mujoco.MjData(model)
-        self._config = config
-        jid = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
-        arm = [jid(j) for j in panda.ARM_JOINTS]
-        self._arm_qpos = model.jnt_qposadr[arm]
-        self._arm_dof = model.jnt_dofadr[arm]
-        self._finger_qpos = model.jnt_qposadr[[jid(j) for j in panda.FINGER_JOINTS]]
-        self._tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
-        self._jac = np.zeros((6, model.nv))
+    def __post_init__(self) -> None:
+        if self.clamp_levels < 2:
+            raise ValueError(f"clamp_levels must be >= 2 (1 and 0), got {self.clamp_levels}")
+        if self.margin_distance_m < 0 or self.margin_angle_rad < 0:
+            raise ValueError("margin_distance_m and margin_angle_rad must be >= 0")
+        if not 0 < self.speed_fraction <= 1:
+            raise ValueError(f"speed_fraction must be in (0, 1], got {self.speed_fraction}")
+        if self.max_brake_steps < 1:
+            raise ValueError(f"max_brake_steps must be >= 1, got {self.max_brake_steps}")
+        if self.braked_joint_speed <= 0 or self.braked_tool_speed <= 0 or self.settle_s < 0:
+            raise ValueError("braked_joint_speed and braked_tool_speed must be > 0, settle_s >= 0")
 
-    def tool_jacobian(self, joint_pos: np.ndarray) -> np.ndarray:
-        """(6, 7) tool-centre-point Jacobian (linear; angular, world frame) at joint_pos (8,)."""
-        d = self._data
-        d.qpos[self._arm_qpos] = joint_pos[:7]
-        d.qpos[self._finger_qpos] = joint_pos[7] / 2
-        mujoco.mj_kinematics(self._model, d)
-        mujoco.mj_comPos(self._model, d)
-        mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
-        return self._jac[:, self._arm_dof].copy()
+    def limits(self, safety: SafetyConfig) -> SafetyConfig:
+        """The thresholds predictions are judged against: I(s)'s, tightened by the margins."""
+        return safety.tightened(self.margin_distance_m, self.margin_angle_rad, self.speed_fraction)
 
-    def linearize(self, obs: np.ndarray) -> np.ndarray:
-        """(7, 6) damped least-squares inverse J^T (J J^T + lambda^2 I)^-1 at the state of obs (42,)."""
-        jac = self.tool_jacobian(OBS.get(obs, "joint_pos"))
-        return jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
 
-    def predict(self, obs: np.ndarray, actions: np.ndarray, inverse: np.ndarray | None = None) -> np.ndarray:
-        """obs (42,), actions (K, 7) -> (K, 42) predicted observations (``inverse`` from ``linearize``)."""
-        cfg = self._config
-        dt = cfg.control_dt
-        if inverse is None:
-            inverse = self.linearize(obs)
-        twist = np.concatenate(
-            [cfg.max_delta_pos * actions[:, ACTION["arm_pos"]], cfg.max_delta_rot * actions[:, ACTION["arm_rot"]]], axis=1
-        )  # (K, 6) tool displacement in one step
-        dq = twist @ inverse.T  # (K, 7)
-        predicted = np.repeat(obs[None], len(actions), axis=0)
-        joint_pos = predicted[:, OBS["joint_pos"]]
-        joint_pos[:, :7] += dq
-        joint_vel = predicted[:, OBS["joint_vel"]]
-        joint_vel[:, :7] = dq / dt
-        predicted[:, OBS["ee_pos"]] += twist[:, :3]
-        predicted[:, OBS["ee_linvel"]] = twist[:, :3] / dt
-        predicted[:, OBS["ee_angvel"]] = twist[:, 3:] / dt
-        return predicted
+@dataclass
+class Trajectories:
+    """What K predicted trajectories (command, then holds until braked) ran into."""
+
+    fired: dict[str, np.ndarray]
+    """constraint -> (K,) bool: fired (tightened) in some state of the trajectory."""
+    depth: dict[str, np.ndarray]
+    """position constraint -> (K,) deepest violation along the trajectory (m or rad)."""
+    unbraked: np.ndarray
+    """(K,) bool: no constraint fired, but the arm was still moving after ``max_brake_steps`` holds."""
+
+
+class BrakingPredictor:
+    """A twin of the world that plays K candidate commands forward, each followed by holds."""
+
+    def __init__(self, config: WorldConfig, n_candidates: int, monitor: MonitorConfig) -> None:
+        # The twin never ends an episode by itself, and judges with the tightened thresholds.
+        twin = replace(config, n_cubes=1, safety=monitor.limits(config.safety), episode_steps=2**62,
+                       terminate_on_object_off_table=False)
+        self.world = PandaWorld(twin, n_envs=n_candidates, seed=0)
+        self.monitor = monitor
+        self._rows = np.arange(n_candidates)
+        self._self_collision = SelfCollisionChecker(self.world.model)
+
+    def pose_mismatch(self, obs: np.ndarray) -> float:
+        """How far the tool pose in ``obs`` (42,) is from the forward kinematics of its joints."""
+        self.world.set_observed_state(self._rows[:1], obs[None])
+        kinematic = self.world.observe()[0]
+        quat, kquat = OBS.get(obs, "ee_quat"), OBS.get(kinematic, "ee_quat")
+        return max(float(np.linalg.norm(OBS.get(obs, "ee_pos") - OBS.get(kinematic, "ee_pos"))),
+                   float(min(np.linalg.norm(quat - kquat), np.linalg.norm(quat + kquat))))
+
+    def rollout(self, obs: np.ndarray, actions: np.ndarray) -> Trajectories:
+        """obs (42,), actions (K, 7) -> what each trajectory ran into."""
+        world, cfg = self.world, self.monitor
+        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0))
+        holds = np.zeros_like(actions)
+        holds[:, ACTION["gripper"]] = np.where(actions[:, ACTION["gripper"]] > 0, 1.0, -1.0)
+        fired = {name: np.zeros(len(actions), dtype=bool) for name in CONSTRAINTS}
+        depth = {name: np.zeros(len(actions)) for name in POSITION_CONSTRAINTS}
+        step_actions = actions
+        for _ in range(1 + cfg.max_brake_steps):
+            result = world.step(step_actions)
+            finite = np.all(np.isfinite(result.obs), axis=1)
+            for name in CONSTRAINTS:
+                fired[name] |= result.constraints[name] | ~finite
+            self._deepen(depth, result.obs, finite)
+            moving = ~finite | self._moving(result.obs)
+            # Judged once every trajectory has braked or already fired: a fired one stays unsafe.
+            if not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
+                break
+            step_actions = holds
+        settled = self._settled(result.obs)
+        self._deepen(depth, settled, finite)
+        fired["self_collision"] |= self._self_collision(OBS.get(settled, "joint_pos"))
+        return Trajectories(fired, depth, moving & ~np.logical_or.reduce(list(fired.values())))
+
+    def _deepen(self, depth: dict[str, np.ndarray], obs: np.ndarray, finite: np.ndarray) -> None:
+        for name, d in self.world.safety.position_depth(obs).items():
+            depth[name] = np.maximum(depth[name], np.where(finite, d, np.inf))
+
+    def _settled(self, obs: np.ndarray) -> np.ndarray:
+        """(K, 42) states moved on by ``settle_s`` of their joint and tool velocities."""
+        settled = obs.copy()
+        t = self.monitor.settle_s
+        OBS.get(settled, "joint_pos")[:, :7] += t * OBS.get(obs, "joint_vel")[:, :7]
+        OBS.get(settled, "ee_pos")[:] += t * OBS.get(obs, "ee_linvel")
+        return settled
+
+    def _moving(self, obs: np.ndarray) -> np.ndarray:
+        cfg = self.monitor
+        joints = np.abs(OBS.get(obs, "joint_vel")[:, :7]).max(axis=1)
+        linear = np.linalg.norm(OBS.get(obs, "ee_linvel"), axis=1)
+        angular = np.linalg.norm(OBS.get(obs, "ee_angvel"), axis=1)
+        return (joints >= cfg.braked_joint_speed) | (linear >= cfg.braked_tool_speed) | (angular >= cfg.braked_tool_speed)
 
 
 @dataclass(frozen=True)
@@ -108,83 +182,113 @@ class Decision:
     current: dict[str, bool]
     """constraint -> violated in the observed state (the training indicator, as-is)."""
     fired: tuple[str, ...]
-    """constraints the requested command would have violated one step ahead."""
+    """constraints the requested command's trajectory would have violated (tightened)."""
+    reason: str = ""
+    """why the command could not be judged at all (then it is replaced), else empty."""
 
     @property
     def unsafe_now(self) -> bool:
         return any(self.current.values())
 
 
+@dataclass
+class _Observed:
+    obs: np.ndarray
+    current: dict[str, bool]
+    depth: dict[str, float] = field(default_factory=dict)
+
+
 class SafetyMonitor:
     """Decides forward/clamp/replace for commands given the latest observation.
 
-    ``observe`` does the per-state work (the current indicator, the Jacobian) when an
-    observation arrives, while the executor is still computing its action; ``decide`` then
-    costs one prediction, or the whole clamp grid only for a command that is unsafe.
+    ``observe`` does the per-state work (the current indicator) when an observation
+    arrives; ``decide`` plays the requested command forward in the twin, and the whole
+    clamp grid only for a command that is unsafe.
     """
 
-    def __init__(self, checker: SafetyChecker, predictor: OneStepPredictor, clamp_levels: int = 11) -> None:
-        if clamp_levels < 2:
-            raise ValueError(f"clamp_levels must be >= 2 (1 and 0), got {clamp_levels}")
-        self._checker = checker
-        self._predictor = predictor
-        self._self_collision = SelfCollisionChecker(predictor._model)
-        self.scales = np.linspace(1.0, 0.0, clamp_levels)  # 1.0, 0.9, ..., 0.0
-        self.obs: np.ndarray | None = None
-        self.current: dict[str, bool] = {}
-        self._inverse: np.ndarray | None = None
-        self._depth_now: dict[str, float] = {}
-        cfg = checker.config
-        self._q_low, self._q_high = panda.JOINT_LOWER + cfg.joint_margin, panda.JOINT_UPPER - cfg.joint_margin
-        self._ws_low, self._ws_high = np.asarray(cfg.workspace_low), np.asarray(cfg.workspace_high)
+    def __init__(self, world_config: WorldConfig, config: MonitorConfig = MonitorConfig()) -> None:
+        self.config = config
+        self._checker = SafetyChecker(world_config.safety)
+        self._limits = SafetyChecker(config.limits(world_config.safety))
+        self._requested = BrakingPredictor(world_config, 1, config)
+        self.scales = np.linspace(1.0, 0.0, config.clamp_levels)[1:-1]  # 0.9, ..., 0.1: tried after 1.0
+        self._grid = BrakingPredictor(world_config, len(self.scales), config) if len(self.scales) else None
+        self._self_collision = SelfCollisionChecker(self._requested.world.model)
+        self._observed: _Observed | None = None
 
     @classmethod
-    def for_world(cls, model: mujoco.MjModel, config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
-        return cls(SafetyChecker(config.safety), OneStepPredictor(model, config), clamp_levels)
+    def for_world(cls, world_config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
+        return cls(world_config, MonitorConfig(clamp_levels=clamp_levels))
 
-    def evaluate(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        """The training indicator's constraints on (K, 42) observations -> {name: (K,) bool}."""
-        return self._checker.evaluate(obs, self._self_collision(OBS.get(obs, "joint_pos")))
+    @property
+    def obs(self) -> np.ndarray | None:
+        """The observation commands are judged against (None before the first, or after a bad one)."""
+        return None if self._observed is None else self._observed.obs
 
-    def violation_depth(self, obs: np.ndarray) -> dict[str, np.ndarray]:
-        """How far (K, 42) states are outside the position constraints: {name: (K,)}, 0 inside."""
-        q = OBS.get(obs, "joint_pos")[..., :7]
-        ee = OBS.get(obs, "ee_pos")
-        outside = lambda x, low, high: (np.maximum(low - x, 0) + np.maximum(x - high, 0)).sum(axis=-1)  # noqa: E731
-        return {"joint_position": outside(q, self._q_low, self._q_high), "workspace": outside(ee, self._ws_low, self._ws_high)}
+    @property
+    def current(self) -> dict[str, bool]:
+        return {} if self._observed is None else self._observed.current
 
     def observe(self, obs: np.ndarray) -> dict[str, bool]:
-        """Take the latest (42,) observation; returns its constraints (the training indicator)."""
-        self.obs = np.array(obs, dtype=np.float64)
-        self.current = {name: bool(v[0]) for name, v in self.evaluate(self.obs[None]).items()}
-        self._depth_now = {name: float(d[0]) for name, d in self.violation_depth(self.obs[None]).items()}
-        self._inverse = self._predictor.linearize(self.obs)
-        return self.current
+        """Take the latest (42,) observation; returns its constraints (the training indicator).
 
-    def _unsafe(self, candidates: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        predicted_obs = self._predictor.predict(self.obs, candidates, self._inverse)
-        predicted = self.evaluate(predicted_obs)
-        for name, depth in self.violation_depth(predicted_obs).items():
-            if self.current[name]:  # already outside: only going deeper is unsafe
-                predicted[name] = predicted[name] & (depth > self._depth_now[name] + 1e-12)
-        return np.logical_or.reduce([predicted[name] for name in CONSTRAINTS]), predicted
+        A non-finite or wrongly shaped observation, or one whose tool pose is not where its
+        joints put the tool, raises ValueError and forgets the last one: until a good one
+        arrives, every command is replaced by a hold.
+        """
+        self._observed = None
+        obs = np.array(obs, dtype=np.float64)
+        if obs.shape != (OBS_DIM,) or not np.all(np.isfinite(obs)):
+            raise ValueError(f"observation must be {OBS_DIM} finite values, got shape {obs.shape}")
+        mismatch = self._requested.pose_mismatch(obs)
+        if mismatch > _POSE_TOLERANCE:
+            raise ValueError(f"observation is not a state of this robot: its tool pose is {mismatch:.3g} away from "
+                             "where its joint angles put the tool")
+        current = {name: bool(v[0]) for name, v in
+                   self._checker.evaluate(obs[None], self._self_collision(OBS.get(obs, "joint_pos"))).items()}
+        depth = {name: float(d[0]) for name, d in self._limits.position_depth(obs[None]).items()}
+        self._observed = _Observed(obs, current, depth)
+        return current
 
     def decide(self, action: np.ndarray) -> Decision:
         """(7,) requested action -> Decision, against the last observation."""
-        if self.obs is None:
-            raise ValueError("no observation yet: call observe() first")
-        unsafe, predicted = self._unsafe(action[None])
-        fired = tuple(name for name in CONSTRAINTS if predicted[name][0])
+        observed = self._observed
+        action = np.asarray(action, dtype=np.float64)
+        close = bool(action.shape == (ACTION_DIM,) and action[ACTION["gripper"]][0] > 0)
+        if observed is None:
+            return self._hold(close, {}, (), "no valid observation to judge the command against")
+        if action.shape != (ACTION_DIM,) or not np.all(np.isfinite(action)):
+            return self._hold(close, observed.current, (), f"command is not {ACTION_DIM} finite values")
+        unsafe, fired = self._judge(observed, self._requested, action[None])
+        names = tuple(name for name in (*CONSTRAINTS, "braking") if fired[name][0])
         if not unsafe[0]:
-            return Decision(FORWARD, action.copy(), 1.0, self.current, fired)
-        candidates = np.repeat(action[None], len(self.scales) - 1, axis=0)
-        candidates[:, :ARM_DIM] *= self.scales[1:, None]
-        unsafe, _ = self._unsafe(candidates)
-        safe = np.flatnonzero(~unsafe[:-1])  # fractions > 0 whose prediction is safe
-        if safe.size:
-            k = int(safe[0])
-            return Decision(CLAMP, candidates[k], float(self.scales[k + 1]), self.current, fired)
-        return Decision(REPLACE, hold_action(action[ACTION["gripper"]][0] > 0), 0.0, self.current, fired)
+            return Decision(FORWARD, action.copy(), 1.0, observed.current, names)
+        if self._grid is not None:
+            candidates = np.repeat(action[None], len(self.scales), axis=0)
+            candidates[:, : ACTION["gripper"].start] *= self.scales[:, None]
+            unsafe, _ = self._judge(observed, self._grid, candidates)
+            safe = np.flatnonzero(~unsafe)
+            if safe.size:
+                k = int(safe[0])
+                return Decision(CLAMP, candidates[k], float(self.scales[k]), observed.current, names)
+        return self._hold(close, observed.current, names)
+
+    def _judge(self, observed: _Observed, predictor: BrakingPredictor, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
+        """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
+        try:
+            paths = predictor.rollout(observed.obs, candidates)
+        except (ValueError, FloatingPointError):  # the twin refused the state: nothing is known to be safe
+            everything = np.ones(len(candidates), dtype=bool)
+            return everything, {name: everything for name in (*CONSTRAINTS, "braking")}
+        fired = dict(paths.fired, braking=paths.unbraked)
+        for name in POSITION_CONSTRAINTS:
+            if observed.depth[name] > 0:  # already outside: only going deeper is unsafe
+                fired[name] = paths.depth[name] > observed.depth[name] + _DEPTH_TOLERANCE
+        return np.logical_or.reduce(list(fired.values())), fired
+
+    @staticmethod
+    def _hold(close_gripper: bool, current: dict[str, bool], fired: tuple[str, ...], reason: str = "") -> Decision:
+        return Decision(REPLACE, hold_action(close_gripper), 0.0, current, fired, reason)
 
 
 class CommandWatchdog:

@@ -20,7 +20,6 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_observation
-from slim_core.world.model import SceneSpec, build_model
 from slim_core.world.world import WorldConfig
 from slim_ros.plumbing import command_action, qos, run, stamp_ns, to_msg
 
@@ -44,7 +43,7 @@ class SafetyMonitorNode(Node):
                                integer_range=[IntegerRange(from_value=2, to_value=101)])
 
         config = WorldConfig(control_hz=control_hz)
-        self.monitor = SafetyMonitor.for_world(build_model(SceneSpec(physics_dt=config.physics_dt)), config, clamp_levels)
+        self.monitor = SafetyMonitor.for_world(config, clamp_levels)
         self.watchdog = CommandWatchdog(timeout_s)
         self.stamp_policy = StampPolicy(max_age_s=max_age_s)
         self.holding_reported = False

@@ -1,0 +1,135 @@
+"""The safety monitor holds: commands go through ``SafetyMonitor.decide`` then ``PandaWorld.step``
+(plain Python, no ROS) and the world's own indicator judges every state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from slim_core.layout import OBS
+from slim_core.learning.policy import SkillPolicy, default_policy_path
+from slim_core.learning.skills import sample_skills
+from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, MonitorConfig, SafetyMonitor, hold_action
+from slim_core.safety import SafetyConfig, indicator
+from slim_core.world.world import PandaWorld, WorldConfig
+
+CONFIG = WorldConfig(episode_steps=1000, terminate_on_object_off_table=False)
+# Held for the whole sequence; each one drove the old one-step monitor into an unsafe state
+# (the first four within one step, -z at step 9, +y at step 13, the spin at step 18).
+ADVERSARIAL = {
+    "+x": [1, 0, 0, 0, 0, 0],
+    "+z": [0, 0, 1, 0, 0, 0],
+    "diagonal": [1, 1, 1, 0, 0, 0],
+    "tilt": [0, 0, 0, 1, 0, 0],
+    "-z": [0, 0, -1, 0, 0, 0],
+    "+y": [0, 1, 0, 0, 0, 0],
+    "-z half": [0, 0, -0.5, 0, 0, 0],
+    "spin": [0, 0, 0, 0, 0, -1],
+}
+
+
+@pytest.fixture(scope="module")
+def monitor():
+    return SafetyMonitor(CONFIG)
+
+
+def run_monitored(world: PandaWorld, monitor: SafetyMonitor, commands_at, steps: int):
+    """Counts of (entered, decision kinds) over ``steps`` monitored steps of every world."""
+    entered, kinds = 0, {FORWARD: 0, CLAMP: 0, REPLACE: 0}
+    unsafe = indicator(world.safety.evaluate(world.observe(), world.self_collisions()))
+    for t in range(steps):
+        obs = world.observe()
+        applied = []
+        for i, command in enumerate(commands_at(obs)):
+            monitor.observe(obs[i])
+            decision = monitor.decide(command)
+            kinds[decision.kind] += 1
+            applied.append(decision.action)
+        result = world.step(np.array(applied))
+        entered += int(np.sum(result.unsafe & ~unsafe))
+        unsafe = result.unsafe
+    return entered, kinds
+
+
+def test_held_adversarial_commands_never_enter_an_unsafe_state(monitor):
+    commands = np.array([arm + [-1.0] for arm in ADVERSARIAL.values()])
+    raw = PandaWorld(CONFIG, n_envs=len(commands), seed=0)
+    unmonitored = sum(int(raw.step(commands).unsafe.sum()) for _ in range(25))
+    assert unmonitored > 50  # without the monitor these commands do reach unsafe states
+
+    world = PandaWorld(CONFIG, n_envs=len(commands), seed=0)
+    entered, kinds = run_monitored(world, monitor, lambda obs: commands, 25)
+    assert entered == 0
+    assert kinds[CLAMP] + kinds[REPLACE] > 0
+
+
+def test_the_shipped_policy_is_rarely_changed_and_never_held(monitor):
+    policy = SkillPolicy.load(default_policy_path())
+    z = sample_skills(4, np.random.default_rng(7), 0.0)
+    world = PandaWorld(CONFIG, n_envs=4, seed=7)
+    entered, kinds = run_monitored(world, monitor, lambda obs: policy.act(obs, z), 25)
+    assert entered == 0
+    # Clamps gather at the start of a skill (full commands from rest, where the OSC overshoots);
+    # `slim bench safety` measures the fraction over 100 skills of 100 steps.
+    assert kinds[REPLACE] == 0 and kinds[CLAMP] <= 0.25 * sum(kinds.values())
+
+
+def test_a_clamped_command_keeps_a_safe_fraction_of_an_unsafe_one(monitor):
+    diagonal = np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])  # 1.04 m/s asked of the tool at rest
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    monitor.observe(world.observe()[0])
+    decision = monitor.decide(diagonal)
+    assert decision.kind == CLAMP and "joint_velocity" in decision.fired and 0 < decision.scale < 1
+    np.testing.assert_allclose(decision.action, np.r_[[decision.scale] * 3, 0, 0, 0, -1.0])
+    # Played in the world with holds after it, the clamped command stays safe; the full one fires I(s).
+    for action, fires in ((decision.action, False), (diagonal, True)):
+        trial = PandaWorld(CONFIG, n_envs=1, seed=0)
+        states = [trial.step(action[None])] + [trial.step(hold_action(False)[None]) for _ in range(6)]
+        assert any(bool(s.unsafe[0]) for s in states) == fires
+
+
+def test_outside_a_position_constraint_only_going_deeper_is_refused():
+    # A workspace floor above the ready pose's tool (z = 0.487 m): the arm starts outside it.
+    config = WorldConfig(safety=SafetyConfig(workspace_low=(0.15, -0.5, 0.55)))
+    monitor = SafetyMonitor(config, MonitorConfig(clamp_levels=2))
+    world = PandaWorld(config, n_envs=1, seed=0)
+    assert monitor.observe(world.observe()[0])["workspace"]
+    assert monitor.decide(np.array([0, 0, 0.3, 0, 0, 0, -1.0])).kind == FORWARD  # back up, toward the box
+    assert monitor.decide(np.array([0, 0, -0.3, 0, 0, 0, -1.0])).kind == REPLACE  # deeper down
+
+
+def test_it_fails_closed_on_anything_it_cannot_judge():
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    monitor = SafetyMonitor(CONFIG)
+    fresh = monitor.decide(np.zeros(7))
+    assert fresh.kind == REPLACE and "no valid observation" in fresh.reason
+    obs = world.observe()[0]
+    monitor.observe(obs)
+    for bad in (np.full(7, np.nan), np.array([np.inf, 0, 0, 0, 0, 0, 1]), np.zeros(6)):
+        decision = monitor.decide(bad)
+        assert decision.kind == REPLACE and decision.reason
+    # A bad observation forgets the good one: nothing is judged against stale state.
+    with pytest.raises(ValueError, match="finite"):
+        monitor.observe(np.where(np.arange(42) == 3, np.nan, obs))
+    assert monitor.decide(np.zeros(7)).kind == REPLACE
+
+
+def test_an_observation_whose_tool_is_not_where_its_joints_put_it_is_refused(monitor):
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    spoofed = world.observe()[0].copy()
+    OBS.get(spoofed, "ee_pos")[2] += 0.05  # 5 cm off the forward kinematics
+    with pytest.raises(ValueError, match="not a state of this robot"):
+        monitor.observe(spoofed)
+    assert monitor.obs is None and monitor.decide(np.zeros(7)).kind == REPLACE
+
+
+def test_the_twin_starts_from_the_observed_state_with_its_velocities():
+    world = PandaWorld(CONFIG, n_envs=1, seed=3)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        world.step(np.r_[rng.uniform(-1, 1, 6), 1.0][None])
+    twin = PandaWorld(CONFIG, n_envs=1, seed=99)
+    twin.set_observed_state(np.arange(1), world.observe())
+    np.testing.assert_allclose(twin.observe(), world.observe(), atol=1e-12)
+    action = np.array([[0.5, -0.5, 0.2, 0.0, 0.3, 0.0, 1.0]])
+    np.testing.assert_allclose(twin.step(action).obs[0, OBS["ee_pos"]], world.step(action).obs[0, OBS["ee_pos"]], atol=1e-5)
