@@ -9,6 +9,16 @@ if [[ ! -x .venv/bin/python ]]; then
     echo "setup: creating .venv with $($PYTHON --version)"
     "$PYTHON" -m venv .venv
 fi
+# slim demo --video renders MuJoCo offscreen through EGL (Mesa's software driver where no GPU
+# is present); install the system libraries only when they are missing and apt is ours to use.
+if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
+    if [[ $(id -u) == 0 ]] && command -v apt-get >/dev/null; then
+        echo "setup: installing EGL (libegl1 libegl-mesa0 libgl1-mesa-dri) for offscreen rendering"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+    else
+        echo "setup: note: no EGL library found; slim demo --video needs libegl1 libegl-mesa0 libgl1-mesa-dri (or libosmesa6)"
+    fi
+fi
 stamp=.venv/.slim-installed
 want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
 if [[ -f $stamp && "$(cat $stamp)" == "$want" ]]; then

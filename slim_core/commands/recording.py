@@ -18,6 +18,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo.add_argument("--steps", type=int, default=200, help="control steps per skill (default 200 = 10 s)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--spawn", action="store_true", help="also stream live to a Rerun viewer")
+    demo.add_argument("--video", type=Path, default=None, metavar="FILE.mp4",
+                      help="also render the run offscreen into this MP4 (EGL, or MUJOCO_GL=osmesa)")
     demo.set_defaults(run=run_demo)
 
     replay = subparsers.add_parser("replay", help="turn a recorded bag into the Rerun view (.rrd file or a viewer)")
@@ -47,13 +49,17 @@ def _fail(command: str, error: Exception) -> int:
 
 
 def run_demo(args: argparse.Namespace) -> int:
+    if args.video is not None:
+        from slim_core.recording.video import use_offscreen_gl
+
+        use_offscreen_gl()  # before anything imports mujoco
     from slim_core.recording.demo import DemoConfig, print_summary
     from slim_core.recording.demo import run_demo as demo
 
     out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     try:
         result = demo(DemoConfig(out=out, policy=args.policy, skills=args.skills, steps_per_skill=args.steps,
-                                 seed=args.seed, spawn=args.spawn))
+                                 seed=args.seed, spawn=args.spawn, video=args.video))
     except (ValueError, OSError) as error:
         return _fail("demo", error)
     print_summary(result)
@@ -89,14 +95,14 @@ def run_replay(args: argparse.Namespace) -> int:
 def run_analyze(args: argparse.Namespace) -> int:
     from slim_core.recording.analyze import analyze_bag, format_table
     from slim_core.recording.bag import BagReader
-    from slim_core.recording.plots import plot_trajectories
+    from slim_core.recording.plots import bag_segments, bag_title, plot_trajectories
 
     bag_path = _bag_path(args.bag)
     try:
         bag = BagReader(bag_path, allow_truncated=args.allow_truncated)
         result = analyze_bag(bag)
         if args.png:
-            plot_trajectories(bag, args.png)
+            plot_trajectories(bag_segments(bag), args.png, title=bag_title(bag))
     except (ValueError, OSError) as error:
         return _fail("analyze", error)
     out = args.json or (bag_path if bag_path.is_dir() else bag_path.parent) / "analysis.json"

@@ -1,5 +1,5 @@
 """Skill evaluation (the paper's Section IV-A/B): roll out sampled skills, measure coverage and
-safety with ``slim_core.metrics``, and draw the cube's 3-D trajectories, one colour per skill.
+safety with ``slim_core.metrics``, and draw the cube's trajectories, one colour per skill.
 
 Each of the ``n_skills`` worlds holds one skill for the whole rollout (no composition). A world
 whose episode terminates early (cube off the table) stops counting at that state: its later
@@ -124,31 +124,9 @@ def evaluate_skills(
 
 
 def plot_skill_trajectories(rollout: SkillRollout, path: str | Path, title: str = "") -> Path:
-    """The paper's Fig. 3 view: cube trajectories in 3-D, one colour per skill, with the coverage box."""
-    import matplotlib
+    """The cube's path under each skill from above and from the side, over the coverage cells."""
+    from slim_core.recording.plots import Segment, plot_trajectories
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
-    colours = plt.get_cmap("hsv")(np.linspace(0, 1, len(rollout.skills), endpoint=False))
-    for trajectory, colour in zip(rollout.object_positions, colours):
-        ax.plot(*trajectory.T, color=colour, linewidth=1.0, alpha=0.8)
-        ax.scatter(*trajectory[-1], color=colour, s=6)
-    box = metrics.COVERAGE_BOX
-    low = np.asarray(box.low)
-    ax.set_xlim(low[0], low[0] + box.size)
-    ax.set_ylim(low[1], low[1] + box.size)
-    ax.set_zlim(low[2], low[2] + box.size)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_zlabel("z (m)")
-    stats = f"cube trajectories of {len(rollout.skills)} skills: coverage {rollout.coverage}/{box.n_cells}, safety {rollout.safety_ratio:.3f}"
-    ax.set_title(f"{title}\n{stats}" if title else stats, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    stats = f"cube paths of {len(rollout.skills)} skills: coverage {rollout.coverage}/{metrics.COVERAGE_BOX.n_cells}, safety {rollout.safety_ratio:.3f}"
+    segments = [Segment(k, cube) for k, cube in enumerate(rollout.object_positions)]
+    return plot_trajectories(segments, Path(path), f"{title}\n{stats}" if title else stats)

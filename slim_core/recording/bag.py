@@ -98,10 +98,13 @@ class BagWriter:
         path: the bag folder to create (must not exist or be empty).
         flush_period_s: at most this much wall-clock time of data sits in memory.
         chunk_size: a chunk is also closed when it exceeds this many bytes.
+        custom_data: extra strings for metadata.yaml's ``custom_data`` (e.g. the policy of the run).
     """
 
-    def __init__(self, path: str | Path, *, flush_period_s: float = 0.5, chunk_size: int = 1 << 20) -> None:
+    def __init__(self, path: str | Path, *, flush_period_s: float = 0.5, chunk_size: int = 1 << 20,
+                 custom_data: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
+        self.custom_data = dict(custom_data or {})
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise ValueError(f"{self.path}: already exists; choose a new bag folder")
         self.path.mkdir(parents=True, exist_ok=True)
@@ -235,7 +238,7 @@ class BagWriter:
                     "message_count": count,
                 }
             ],
-            "custom_data": {"writer": "slim", "complete": str(self.closed).lower()},
+            "custom_data": {**self.custom_data, "writer": "slim", "complete": str(self.closed).lower()},
             "ros_distro": "jazzy",
         }
         tmp = self.path / "metadata.yaml.tmp"
@@ -274,6 +277,7 @@ class BagReader:
         self.path = Path(path)
         self.mcap_path = self._find_mcap(self.path)
         self.truncated = False
+        self.custom_data = self._custom_data(self.path)
         self.topics: dict[str, str] = {}  # topic -> msgtype
         self._messages: list[BagMessage] = []
         self._read(allow_truncated)
@@ -302,6 +306,14 @@ class BagReader:
         if len(found) != 1:
             raise BagError(f"{path}: expected one .mcap file in the bag folder, found {len(found)}")
         return found[0]
+
+    @staticmethod
+    def _custom_data(path: Path) -> dict[str, str]:
+        """metadata.yaml's ``custom_data`` (read after ``_find_mcap`` has checked the file), or {}."""
+        metadata = path / "metadata.yaml"
+        if not metadata.is_file():
+            return {}
+        return dict(yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"].get("custom_data") or {})
 
     def _read(self, allow_truncated: bool) -> None:
         schemas: dict[int, Schema] = {}

@@ -2,9 +2,10 @@
 
 Runs one world without ROS: each skill z (drawn from the uniform prior) gets one episode of
 ``steps_per_skill`` control steps from a fresh reset. Everything is recorded to a rosbag2 bag,
-the bag becomes a Rerun ``.rrd`` (the same code as ``slim replay``), the trajectories a PNG,
-and the metrics are computed online, from the arrays the rollout produced, with the same
-function ``slim analyze`` applies to the bag.
+the bag becomes a Rerun ``.rrd`` (the same code as ``slim replay``), the trajectories a PNG
+(the same figure as ``slim analyze --png``), optionally an MP4 rendered offscreen, and the
+metrics are computed online, from the arrays the rollout produced, with the same function
+``slim analyze`` applies to the bag.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from slim_core.layout import OBS
 from slim_core.recording import rerun_view
 from slim_core.recording.analyze import RunArrays, format_table, run_metrics
 from slim_core.recording.bag import BagReader, BagWriter
-from slim_core.recording.plots import plot_trajectories
+from slim_core.recording.plots import bag_segments, plot_trajectories
 from slim_core.recording.record import WorldRecorder
 
 
@@ -38,6 +39,8 @@ class DemoConfig:
     seed: int = 0
     spawn: bool = False
     """also stream to a Rerun viewer started for the run."""
+    video: Path | None = None
+    """also render the run offscreen into this .mp4 (one frame a control step)."""
     progress: bool = True
 
 
@@ -78,22 +81,31 @@ def run_demo(config: DemoConfig) -> DemoResult:
     out = Path(config.out)
     if out.exists() and any(out.iterdir()):
         raise ValueError(f"{out}: output folder exists and is not empty; choose another --out")
+    world = PandaWorld(WorldConfig(episode_steps=config.steps_per_skill), n_envs=1, seed=config.seed)
+    video = None
+    if config.video is not None:  # before any output exists: a missing GL driver leaves nothing behind
+        from slim_core.recording.video import VideoWriter
+
+        video = VideoWriter(world, config.video, fps=1.0 / world.config.control_dt)
     out.mkdir(parents=True, exist_ok=True)
     files = {"bag": out / "bag", "rrd": out / "run.rrd", "png": out / "trajectories.png", "metrics": out / "metrics.json"}
+    if video:
+        files["video"] = video.path
 
-    world = PandaWorld(WorldConfig(episode_steps=config.steps_per_skill), n_envs=1, seed=config.seed)
     rng = np.random.default_rng(config.seed)
     skills = sample_skills(config.skills, rng)
     live = live_rec = None
     if config.spawn:
         live_rec = rerun_view.open_recording(spawn=True)
         live = rerun_view.LiveView(live_rec, world.model)
-    bag = BagWriter(files["bag"])
+    bag = BagWriter(files["bag"], custom_data={"policy": policy.description})
     recorder = WorldRecorder(bag, world, listeners=(live.on_message,) if live else ())
 
     positions, unsafe = [], []
     constraints: dict[str, list[bool]] = {}
     obs = world.reset()
+    if video:
+        video.add_frame()
     steps = tqdm(total=config.skills * config.steps_per_skill, desc="demo", unit="step", file=sys.stderr,
                  disable=not config.progress)
     with bag, steps:
@@ -111,11 +123,15 @@ def run_demo(config: DemoConfig) -> DemoResult:
                 for name, fired in result.constraints.items():
                     constraints.setdefault(name, []).append(bool(fired[0]))
                 obs = result.obs
+                if video:
+                    video.add_frame()
                 steps.update()
             # Normally the skill's last step hit the time limit and the world has reset itself.
     if live:
         live.close()
         rerun_view.finish_recording(live_rec)
+    if video:
+        video.close()
 
     online = run_metrics(RunArrays(np.array(positions), np.array(unsafe),
                                    {k: np.array(v) for k, v in constraints.items()}, n_skills=len(skills)))
@@ -123,7 +139,7 @@ def run_demo(config: DemoConfig) -> DemoResult:
     rec = rerun_view.open_recording(files["rrd"])
     rerun_view.replay(recorded, rec)
     rerun_view.finish_recording(rec)
-    plot_trajectories(recorded, files["png"], title=f"slim demo: {policy.description}")
+    plot_trajectories(bag_segments(recorded), files["png"], title=f"slim demo: {policy.description}")
     files["metrics"].write_text(json.dumps({"policy": policy.description, "metrics": online}, indent=2) + "\n")
     return DemoResult(out, policy.description, online, files)
 
