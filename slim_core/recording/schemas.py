@@ -33,12 +33,6 @@ class SchemaError(ValueError):
     """A schema text that is missing, malformed or differs from slim's."""
 
 
-def short_name(msgtype: str) -> str:
-    """``sensor_msgs/msg/JointState`` -> ``sensor_msgs/JointState`` (the MSG: header form)."""
-    pkg, _, name = msgtype.split("/")
-    return f"{pkg}/{name}"
-
-
 def schema_path(msgtype: str, root: Path = SCHEMA_DIR) -> Path:
     pkg, kind, name = msgtype.split("/")
     return root / pkg / kind / f"{name}.ros2msg"
