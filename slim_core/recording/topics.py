@@ -22,7 +22,7 @@ GOAL = "/slim/goal"
 WAYPOINTS = "/slim/waypoints"
 CLOCK = "/clock"
 # Topics only the live ROS graph has (slim_core.runtime.topics wires them); the recorder node
-# records the first two.
+# records them all.
 # The executor's command before the safety monitor has seen it; only the monitor subscribes.
 ARM_COMMAND_REQUEST = "/slim/arm_command_request"
 # The standard ROS health topic; the Rerun view shows its warnings and errors (rejected
@@ -55,7 +55,7 @@ class Topic:
     msgtype: str  # ROS 2 type name, e.g. "sensor_msgs/msg/JointState"
     qos: Qos
     rate: str  # human-readable, for the table
-    producer: str  # who publishes it: a ROS node, or WorldRecorder in plain-Python runs (it writes every topic)
+    producer: str  # who publishes it on the ROS graph; in plain-Python runs WorldRecorder writes every topic of TOPICS it has data for
     description: str
 
 
