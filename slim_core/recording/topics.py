@@ -86,7 +86,7 @@ TOPICS: dict[str, Topic] = {
               "action a: axes = 6-D normalized arm delta (arm_pos, arm_rot), buttons = [gripper 1 closes]"),
         Topic(SAFETY, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "safety_monitor",
               "safety indicator I(s) and one key per constraint"),
-        Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "WorldRecorder",
+        Topic(REWARDS, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "WorldRecorder (plain-Python runs only)",
               "reward components, one labelled layout dim each"),
         Topic(GOAL, "geometry_msgs/msg/PoseStamped", _INPUT, "on change", "waypoint_planner / user",
               "the cube's current goal, frame world: position (and orientation, for orientation matching)"),
