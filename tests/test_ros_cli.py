@@ -14,6 +14,7 @@ import pytest
 
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagReader
+from slim_core.runtime.graph import GOAL_GRAPH
 
 pytestmark = pytest.mark.ros
 
@@ -44,15 +45,29 @@ def test_slim_ros_run_rejects_an_existing_bag_folder(tmp_path):
     assert result.returncode == 2 and "already exists" in result.stderr
 
 
-def _start_ros_run(tmp_path) -> tuple[subprocess.Popen, dict[str, int]]:
-    """`slim ros run` in its own session (as a terminal would hold it); returns it and its nodes' pids."""
-    proc = subprocess.Popen([sys.executable, "-m", "slim_core.cli", "ros", "run", "--log-dir", str(tmp_path / "logs")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    for line in proc.stderr:
-        if line.startswith("graph running:"):
-            pids = dict(re.findall(r"(\w+) \(pid (\d+)\)", line))
-            return proc, {node: int(pid) for node, pid in pids.items()}
-    raise AssertionError(f"slim ros run ended before its graph ran (rc {proc.wait()})")
+@pytest.fixture
+def ros_run(tmp_path):
+    """Start `slim ros run` in its own session (as a terminal would hold it); -> it and its nodes' pids.
+
+    Whatever the test does, nothing it started outlives it (a leftover graph would join the next test's)."""
+    started = []
+
+    def start() -> tuple[subprocess.Popen, dict[str, int]]:
+        proc = subprocess.Popen([sys.executable, "-m", "slim_core.cli", "ros", "run", "--log-dir", str(tmp_path / "logs")],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        started.append(proc)
+        for line in proc.stderr:
+            if line.startswith("graph running:"):
+                pids = {node: int(pid) for node, pid in re.findall(r"(\w+) \(pid (\d+)\)", line)}
+                started.extend(pids.values())
+                return proc, pids
+        raise AssertionError(f"slim ros run ended before its graph ran (rc {proc.wait()})")
+
+    yield start
+    for item in started:
+        pid = item.pid if isinstance(item, subprocess.Popen) else item
+        if _alive(pid):
+            os.kill(pid, signal.SIGKILL)
 
 
 def _alive(pid: int) -> bool:
@@ -63,17 +78,17 @@ def _alive(pid: int) -> bool:
     return state != "Z"  # a zombie has exited; only its parent's wait is missing
 
 
-def test_sigterm_to_slim_ros_run_stops_every_node(tmp_path):
-    proc, pids = _start_ros_run(tmp_path)
-    assert set(pids) == {"panda_sim", "skill_executor", "safety_monitor"}
+def test_sigterm_to_slim_ros_run_stops_every_node(ros_run):
+    proc, pids = ros_run()
+    assert set(pids) == set(GOAL_GRAPH)
     assert all(_alive(pid) for pid in pids.values()), {n: Path(f"/proc/{p}/stat").read_text() if Path(f"/proc/{p}").exists() else "gone" for n, p in pids.items()}
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=30) == 0, proc.stderr.read()[-2000:]
     assert [node for node, pid in pids.items() if _alive(pid)] == []
 
 
-def test_ctrl_c_exits_0_without_a_crash_report(tmp_path):
-    proc, pids = _start_ros_run(tmp_path)
+def test_ctrl_c_exits_0_without_a_crash_report(ros_run):
+    proc, pids = ros_run()
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal does: the whole foreground group
     assert proc.wait(timeout=30) == 0
     rest = proc.stderr.read()

@@ -15,6 +15,17 @@ import sys
 from slim_core.runtime.netns import DEFAULT_NAMESPACE
 
 
+SEND_USAGE = """Publish one message to the graph `slim ros run` started (same named namespace).
+
+  waypoints NAME|ROW|x,y,z;...   nav_msgs/Path on /slim/waypoints: a Table I trajectory (name or
+                                 row 1-6, placed at the cube's current position) or explicit points
+  goal X Y Z                     geometry_msgs/PoseStamped on /slim/goal (m, frame world)
+  arrange line|pyramid           geometry_msgs/PoseArray of the slots on /slim/arrangement
+  cancel                         an empty Path on /slim/waypoints (cancels and holds the arm)
+  reset SEED                     std_msgs/Int64 on /slim/reset
+"""
+
+
 def _add_netns(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--netns", default=DEFAULT_NAMESPACE, metavar="NAME",
                         help=f"named loopback-only network namespace to run in (default {DEFAULT_NAMESPACE!r}; "
@@ -39,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_netns(run_parser)
     run_parser.set_defaults(run=run)
     send_parser = commands.add_parser("send", help="publish goals to a running graph (from a second terminal)",
-                                      description=_send_doc(), formatter_class=argparse.RawDescriptionHelpFormatter)
+                                      description=SEND_USAGE, formatter_class=argparse.RawDescriptionHelpFormatter)
     send_parser.add_argument("command", choices=("waypoints", "goal", "arrange", "cancel", "reset"))
     send_parser.add_argument("values", nargs="*", help="the command's values (see above)")
     _add_netns(send_parser)
@@ -100,12 +111,6 @@ def run(args: argparse.Namespace) -> int:
     if stats_path.exists():
         print(json.dumps(json.loads(stats_path.read_text())))
     return 0 if all(code == 0 for code in codes.values()) else 1
-
-
-def _send_doc() -> str:
-    from slim_core.runtime import sending
-
-    return "Publish one message to the graph `slim ros run` started (same named namespace).\n" + sending.__doc__.split("\n", 1)[1]
 
 
 def send(args: argparse.Namespace) -> int:

@@ -1,11 +1,8 @@
 """What ``slim ros send`` publishes: the message for each command, built without ROS.
 
-  waypoints NAME|ROW|x,y,z;...   nav_msgs/Path on /slim/waypoints (a Table I trajectory is placed
-                                 at the cube's current position, so it needs one cube pose first)
-  goal X Y Z                     geometry_msgs/PoseStamped on /slim/goal
-  arrange line|pyramid           geometry_msgs/PoseArray of the slots on /slim/arrangement
-  cancel                         an empty Path on /slim/waypoints (cancels and holds the arm)
-  reset SEED                     std_msgs/Int64 on /slim/reset
+The commands and their messages are listed in ``slim_core.commands.ros.SEND_USAGE``
+(``slim ros send --help``). A Table I trajectory is placed at the cube's current position,
+so it needs one cube pose first (``Outgoing.needs_cube``).
 """
 
 from __future__ import annotations
