@@ -40,9 +40,27 @@ class Probe(Node):
             self.create_subscription(kind, topic, store.append, qos(topic))
         self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
         self.pub_request = self.create_publisher(Joy, rec.ARM_COMMAND_REQUEST, qos(rec.ARM_COMMAND_REQUEST))
-        self.pub_command = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
-        self.pub_observation = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
+        self._rogues: dict[str, object] = {}
         self.pub_reset = self.create_publisher(Int64, rec.RESET, qos(rec.RESET))
+
+    # Publishers on the simulator's and the monitor's trusted topics exist only while a test uses
+    # them: the simulator and the monitor refuse every message on a topic with a stranger on it.
+    @property
+    def pub_command(self):
+        return self._rogue(rec.ARM_COMMAND, Joy)
+
+    @property
+    def pub_observation(self):
+        return self._rogue(rec.OBSERVATION, Float64MultiArray)
+
+    def _rogue(self, topic: str, kind: type):
+        if topic not in self._rogues:
+            self._rogues[topic] = self.create_publisher(kind, topic, qos(topic))
+        return self._rogues[topic]
+
+    def drop_publisher(self, topic: str) -> None:
+        """Destroy the probe's publisher on ``topic`` (created again on next use)."""
+        self.destroy_publisher(self._rogues.pop(topic))
 
     def joy(self, axes, buttons=(0,), frame_id: str = "world", age_s: float = 0.0) -> Joy:
         msg = Joy()

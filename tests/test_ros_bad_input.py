@@ -3,10 +3,13 @@ the node still running, and nothing bad reaching the simulator."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
-from slim_core.layout import OBS_DIM
+from slim_core.layout import OBS, OBS_DIM
+from slim_core.recording import topics as rec
 from ros_support import float_array, start_graph
 
 pytestmark = pytest.mark.ros
@@ -22,8 +25,9 @@ def graph():
     probe = graph.probe
     graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 1, 10, "the executor on /slim/skill")
     graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 1, 10, "the monitor on the request topic")
-    graph.spin_until(lambda: probe.pub_command.get_subscription_count() >= 1, 10, "the simulator on /slim/arm_command")
-    graph.spin_until(lambda: probe.pub_observation.get_subscription_count() >= 2, 10, "executor and monitor on observations")
+    sim, monitor = graph.nodes["panda_sim"], graph.nodes["safety_monitor"]
+    graph.spin_until(lambda: sim.command_source.subscription.get_publisher_count() >= 1, 10, "the monitor on /slim/arm_command")
+    graph.spin_until(lambda: monitor.observation_source.subscription.get_publisher_count() >= 1, 10, "the simulator's observations")
     graph.spin_until(lambda: graph.nodes["safety_monitor"].monitor.obs is not None, 10, "the monitor's first observation")
     graph.applied = []
     loop = graph.nodes["panda_sim"].loop
@@ -63,14 +67,22 @@ def test_monitor_rejects_bad_requests_and_keeps_running(graph, case, fields, rea
     graph.spin_until(lambda: any(c.header.stamp == good.header.stamp for c in probe.commands), 5, "the valid request forwarded")
 
 
-@pytest.mark.parametrize(("case", "fields", "reason"), BAD_COMMANDS, ids=[c[0] for c in BAD_COMMANDS])
-def test_simulator_rejects_bad_commands_sent_around_the_monitor(graph, case, fields, reason):
-    probe = graph.probe
-    probe.pub_command.publish(probe.joy(**fields))
-    expect_rejection(graph, "panda_sim", "dropped arm command: ", reason)
-    assert all(np.all(np.isfinite(a)) and np.all(np.abs(a) <= 1.0) for a in graph.applied)
-    steps = len(graph.nodes["panda_sim"].loop.stats.step_times)
-    graph.spin_until(lambda: len(graph.nodes["panda_sim"].loop.stats.step_times) > steps + 2, 5, "the simulator stepping on")
+def test_simulator_applies_commands_only_from_the_monitor(graph):
+    """A rogue publisher on /slim/arm_command (valid, full-speed commands at 200 Hz) drives nothing."""
+    probe, sim = graph.probe, graph.nodes["panda_sim"]
+    rogue = probe.pub_command  # created now: from here on the topic has a stranger on it
+    start = np.array(graph.nodes["panda_sim"].loop.obs)
+    applied = len(graph.applied)
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end:
+        rogue.publish(probe.joy([1.0, 0, 0, 0, 0, 0]))
+        graph.spin_for(0.005)
+    expect_rejection(graph, "panda_sim", "has publishers other than /safety_monitor: /probe")
+    assert len(graph.applied) == applied  # nothing applied, not even the monitor's holds: the arm holds
+    moved = np.linalg.norm(OBS.get(sim.loop.obs, "ee_pos") - OBS.get(start, "ee_pos"))
+    assert moved < 0.01
+    probe.drop_publisher(rec.ARM_COMMAND)  # the stranger leaves: the monitor's commands count again
+    graph.spin_until(lambda: len(graph.applied) > applied + 3, 10, "the monitor's commands applied again")
 
 
 BAD_SKILLS = [
@@ -95,10 +107,30 @@ BAD_OBSERVATIONS = [
 
 
 @pytest.mark.parametrize(("case", "values", "reason"), BAD_OBSERVATIONS, ids=[c[0] for c in BAD_OBSERVATIONS])
-def test_executor_and_monitor_reject_bad_observations(graph, case, values, reason):
+def test_executor_rejects_bad_observations_and_the_monitor_any_not_from_the_simulator(graph, case, values, reason):
     graph.probe.pub_observation.publish(float_array(values))
     expect_rejection(graph, "skill_executor", "dropped observation: observation " + reason)
-    expect_rejection(graph, "safety_monitor", "dropped observation: observation " + reason)
+    expect_rejection(graph, "safety_monitor", "dropped observation: ", "has publishers other than /panda_sim: /probe")
+    graph.probe.drop_publisher(rec.OBSERVATION)
+
+
+def test_a_spoofed_observation_stream_makes_the_monitor_hold(graph):
+    """One real state republished at 200 Hz while a skill runs: the monitor refuses every
+    observation (its source is not only the simulator), so it judges nothing and holds."""
+    probe, sim, monitor = graph.probe, graph.nodes["panda_sim"], graph.nodes["safety_monitor"]
+    start = float_array(sim.loop.obs)  # a real state of this robot, sent again and again
+    probe.pub_skill.publish(float_array([1.0, 0, 0, 0, 0, 0]))
+    spoof = probe.pub_observation
+    applied = len(graph.applied)
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        spoof.publish(start)
+        graph.spin_for(0.005)
+    expect_rejection(graph, "safety_monitor", "no fresh observation from the simulator: cannot judge commands, holding")
+    late = graph.applied[applied:][10:]  # after the last good observation went stale (0.25 s)
+    assert late and all(np.all(a[:6] == 0.0) for a in late)
+    probe.drop_publisher(rec.OBSERVATION)
+    probe.pub_skill.publish(float_array([]))  # stop the skill again
 
 
 def test_executor_still_acts_after_all_the_bad_input(graph):

@@ -64,16 +64,18 @@ def test_a_command_violating_a_constraint_never_reaches_the_simulator(graph):
     probe.pub_request.publish(unsafe)
     answer = lambda: [c for c in probe.commands if stamp_ns(c.header.stamp) == stamp]  # noqa: E731
     graph.spin_until(lambda: answer(), 5, "the monitor's answer to the unsafe request")
-    graph.spin_until(lambda: any(np.allclose(a[3:6], 0.5) for a in graph.applied), 5, "the simulator applying it")
-    np.testing.assert_allclose(answer()[0].axes, [0, 0, 0, 0.5, 0.5, 0.5])  # clamped to 50 %
-    assert not any(np.any(np.abs(np.asarray(c.axes)) > 0.5 + 1e-6) for c in probe.commands)
-    assert not any(np.any(np.abs(a[:6]) > 0.5 + 1e-6) for a in graph.applied)
+    kept = answer()[0].axes[3]
+    assert 0.0 < kept < 1.0  # clamped (the fraction is the monitor's prediction, test_safety_monitor.py)
+    np.testing.assert_allclose(answer()[0].axes, [0, 0, 0, kept, kept, kept], rtol=1e-6)
+    graph.spin_until(lambda: any(np.allclose(a[3:6], kept) for a in graph.applied), 5, "the simulator applying it")
+    assert not any(np.any(np.abs(np.asarray(c.axes)) > kept + 1e-6) for c in probe.commands)
+    assert not any(np.any(np.abs(a[:6]) > kept + 1e-6) for a in graph.applied)
     decisions = lambda: [s for array in probe.safety for s in array.status if s.name == "safety_monitor/decision"]  # noqa: E731
     graph.spin_until(lambda: decisions(), 5, "the monitor's decision on /slim/safety")
     decisions = decisions()
     values = {v.key: v.value for v in decisions[-1].values}
     assert values["decision"] == "clamp" and "ee_velocity" in values["fired"].split(",")
-    assert "would fire: ee_velocity" in decisions[-1].message
+    assert "would fire: " in decisions[-1].message and "ee_velocity" in decisions[-1].message
 
 
 def test_a_published_skill_makes_the_arm_move(graph):

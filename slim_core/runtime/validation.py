@@ -59,6 +59,94 @@ def check_stamp(stamp_ns: int, now_ns: int, policy: StampPolicy, what: str) -> N
         raise InvalidMessage(f"{what} is stamped {-age_s * 1e3:.0f} ms in the future (max {policy.max_future_s * 1e3:.0f} ms)")
 
 
+class StampOrder:
+    """Each accepted stamp must be later than the last one: replays and reordering are refused."""
+
+    def __init__(self, what: str) -> None:
+        self.what = what
+        self.last_ns: int | None = None
+
+    def check(self, stamp_ns: int) -> None:
+        if self.last_ns is not None and stamp_ns <= self.last_ns:
+            raise InvalidMessage(f"{self.what} is out of order or replayed: stamped {(self.last_ns - stamp_ns) * 1e-6:.1f} ms "
+                                 "before (or at) the last one accepted")
+        self.last_ns = stamp_ns
+
+
+@dataclass(frozen=True)
+class Publisher:
+    """One publisher on a topic, as the ROS graph lists it."""
+
+    namespace: str
+    node: str
+    gid: bytes = b""
+
+    @property
+    def name(self) -> str:
+        return f"{self.namespace.rstrip('/')}/{self.node}"
+
+
+class TrustedSource:
+    """Accepts a topic's messages only from one node, in order and fresh.
+
+    rclpy does not say which publisher sent a message, so the topic as a whole is judged:
+    every publisher the graph lists must be the trusted node, exactly one, and the DDS match
+    count must agree (a publisher matched before the graph has named it counts as a stranger).
+    Each message's middleware stamps (rclpy's MessageInfo: source timestamp, publication
+    sequence number) must then be fresh and increasing. Node names can be forged by anyone on
+    the DDS domain: on a real network, SROS2 (DDS-Security) is what authenticates publishers.
+    """
+
+    def __init__(self, topic: str, trusted: Publisher, policy: StampPolicy) -> None:
+        self.topic = topic
+        self.trusted = trusted
+        self.policy = policy
+        self._gid: bytes | None = None
+        self._sequence = 0
+        self._source = StampOrder(f"message on {topic}")
+
+    def admit(self, publishers: list[Publisher], matched: int, source_ns: int, sequence: int | None, now_ns: int) -> None:
+        """Raises InvalidMessage unless this message, given the topic's publishers, may be acted on."""
+        strangers = sorted({p.name for p in publishers if (p.namespace, p.node) != (self.trusted.namespace, self.trusted.node)})
+        if strangers:
+            raise InvalidMessage(f"{self.topic} has publishers other than {self.trusted.name}: {', '.join(strangers)}; "
+                                 "every message on it is refused until they leave")
+        if len(publishers) != 1 or matched != 1:
+            raise InvalidMessage(f"{self.topic} has {matched} matched publisher(s) and the graph names {len(publishers)}: "
+                                 f"cannot tell that the message comes from {self.trusted.name}")
+        if publishers[0].gid != self._gid:  # the trusted node restarted: its sequence starts over
+            self._gid, self._sequence = publishers[0].gid, 0
+            self._source = StampOrder(f"message on {self.topic}")
+        check_stamp(source_ns, now_ns, self.policy, f"message on {self.topic}")
+        if sequence is not None and sequence <= self._sequence:
+            raise InvalidMessage(f"message on {self.topic} is replayed or out of order (sequence {sequence} after {self._sequence})")
+        self._source.check(source_ns)
+        self._sequence = sequence if sequence is not None else self._sequence
+
+
+class RateLimit:
+    """At most one event per ``min_interval_s``."""
+
+    def __init__(self, min_interval_s: float, what: str) -> None:
+        if min_interval_s < 0:
+            raise ValueError(f"min_interval_s must be >= 0, got {min_interval_s}")
+        self.min_interval_s = min_interval_s
+        self.what = what
+        self._last_ns: int | None = None
+
+    def check(self, now_ns: int) -> None:
+        if self._last_ns is not None and (now_ns - self._last_ns) * 1e-9 < self.min_interval_s:
+            raise InvalidMessage(f"{self.what} too soon after the last one (at most one per {self.min_interval_s:g} s)")
+        self._last_ns = now_ns
+
+
+def validate_reset_seed(seed: int) -> int | None:
+    """A /slim/reset seed: >= 0 reseeds the world, -1 draws its next reset from its own stream (None)."""
+    if int(seed) < -1:
+        raise InvalidMessage(f"reset seed must be >= 0 (or -1: the world's next seed), got {seed}")
+    return None if int(seed) == -1 else int(seed)
+
+
 def check_frame(frame_id: str, allowed: tuple[str, ...], what: str) -> None:
     if frame_id not in allowed:
         raise InvalidMessage(f"{what} has unknown frame_id {frame_id!r}; expected one of {list(allowed)}")
@@ -95,9 +183,13 @@ def validate_arm_command(
 def validate_skill(values) -> np.ndarray:
     """A skill vector z -> (6,) unit vector; zero or non-finite vectors are rejected."""
     z = finite_vector(values, SKILL_DIM, "skill vector z")
-    norm = float(np.linalg.norm(z))
+    with np.errstate(over="ignore"):
+        norm = float(np.linalg.norm(z))
     if norm < _MIN_SKILL_NORM:
         raise InvalidMessage(f"skill vector z cannot be normalized (norm {norm:.3g})")
+    if not np.isfinite(norm):  # |z| overflows (values near 1e200): scale down first, exactly by a power of 2
+        z = np.ldexp(z, -int(np.frexp(np.abs(z).max())[1]))
+        norm = float(np.linalg.norm(z))
     return z / norm
 
 

@@ -14,7 +14,6 @@ import sys
 import time
 from pathlib import Path
 
-from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.node import Node
@@ -26,9 +25,9 @@ from slim_core.layout import OBS
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
-from slim_core.runtime.validation import InvalidMessage, StampPolicy
+from slim_core.runtime.validation import InvalidMessage, RateLimit, StampPolicy, validate_reset_seed
 from slim_core.world.world import PandaWorld, WorldConfig
-from slim_ros.plumbing import command_action, qos, run, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, command_action, guarded, qos, run, to_msg
 
 
 class PandaSim(Node):
@@ -42,6 +41,8 @@ class PandaSim(Node):
         self.stats_path = p["stats_path"]
         self.frames = tuple(p["command_frames"])
         self.stamp_policy = StampPolicy(max_age_s=p["command_max_age_s"])
+        self.resets = RateLimit(p["reset_min_interval_s"], "reset")
+        self.report = Reporter(self)
 
         self.pub_obs = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
         self.pub_joints = self.create_publisher(JointState, rec.JOINT_STATES, qos(rec.JOINT_STATES))
@@ -49,14 +50,18 @@ class PandaSim(Node):
         self.pub_object = self.create_publisher(PoseStamped, rec.OBJECT_POSE, qos(rec.OBJECT_POSE))
         self.pub_objects = self.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES))
         self.pub_clock = self.create_publisher(Clock, rec.CLOCK, qos(rec.CLOCK)) if self.publish_clock else None
-        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
-        self.create_subscription(Joy, rec.ARM_COMMAND, self.on_command, qos(rec.ARM_COMMAND))
-        self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
-        self.create_subscription(Int64, rec.ACTIVE_CUBE, self.on_active_cube, qos(rec.ACTIVE_CUBE))
+        # Arm commands are applied only from the safety monitor (p["command_source"]), in its
+        # publishing order (the middleware's sequence numbers: a replay or reordering is refused).
+        self.command_source = SourceCheck(self, rec.ARM_COMMAND, p["command_source"], self.stamp_policy)
+        self.command_source.subscription = self.create_subscription(
+            Joy, rec.ARM_COMMAND, guarded(self.on_command, self.failed), qos(rec.ARM_COMMAND))
+        self.create_subscription(Int64, rec.RESET, guarded(self.on_reset, self.failed), qos(rec.RESET))
+        self.create_subscription(Int64, rec.ACTIVE_CUBE, guarded(self.on_active_cube, self.failed), qos(rec.ACTIVE_CUBE))
 
         period = self.loop.control_dt / self.real_time_factor if self.real_time_factor > 0 else self.loop.control_dt
         self.pacer = RealTimePacer(period) if self.real_time_factor > 0 else None
-        self.timer = self.create_timer(period, self.on_timer)
+        self.period = period
+        self.timer = self.create_timer(period, guarded(self.on_timer, self.failed))
         self.publish_state()
         # SIGUSR1 restarts the statistics window: benchmarks send it once the whole graph is up.
         signal.signal(signal.SIGUSR1, lambda *_: self.loop.restart_stats())
@@ -81,6 +86,10 @@ class PandaSim(Node):
             "command_frames": declare("command_frames", ["world"], "frame_ids accepted on arm commands"),
             "command_max_age_s": declare("command_max_age_s", 0.25, "arm commands stamped longer ago are stale",
                                          floating_point_range=[FloatingPointRange(from_value=0.001, to_value=10.0)]),
+            "command_source": declare("command_source", "safety_monitor", "the only node whose /slim/arm_command is applied "
+                                      "(any other publisher on the topic holds the arm and is reported)"),
+            "reset_min_interval_s": declare("reset_min_interval_s", 1.0, "resets closer together than this are refused",
+                                            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]),
             "stats_path": declare("stats_path", "", "write loop statistics (rate, latency) as JSON here on shutdown"),
         }
 
@@ -91,10 +100,11 @@ class PandaSim(Node):
             return self.loop.sim_time_ns
         return self.get_clock().now().nanoseconds
 
-    def on_command(self, msg: Joy) -> None:
+    def on_command(self, msg: Joy, info: dict) -> None:
         received = time.perf_counter()
         now = self.now_ns()
         try:
+            self.command_source.admit(info)
             action = command_action(msg, now, self.frames, self.stamp_policy)
         except InvalidMessage as error:
             self.reject(str(error))
@@ -108,14 +118,22 @@ class PandaSim(Node):
         now = time.perf_counter()
         waiting = self.loop.stats.awaiting_since
         # An answer still in flight takes the step itself when it lands (lockstep, catching up);
-        # one that has not come within a control period is given up: hold.
-        if waiting is not None and now - waiting < self.loop.control_dt:
+        # one that has not come within a period is given up: hold. With nobody to answer
+        # (the simulator alone), nothing is waited for and the timer keeps the rate.
+        answering = self.command_source.subscription.get_publisher_count() > 0
+        if answering and waiting is not None and now - waiting < self.period * 0.9:
             return
         if self.pacer is None or self.pacer.due(now):
             self.advance()
 
     def on_reset(self, msg: Int64) -> None:
-        self.loop.reset(None if msg.data < 0 else int(msg.data))
+        try:
+            seed = validate_reset_seed(msg.data)
+            self.resets.check(time.monotonic_ns())
+        except InvalidMessage as error:
+            self.reject(str(error), what="reset")
+            return
+        self.loop.reset(seed)
         self.get_logger().info(f"world reset (seed {msg.data})")
         self.publish_state()
 
@@ -149,9 +167,11 @@ class PandaSim(Node):
         self.pub_obs.publish(to_msg(Float64MultiArray, m.observation(obs)))
 
     def reject(self, reason: str, what: str = "arm command") -> None:
-        message = f"dropped {what}: {reason}"
-        self.get_logger().error(message)
-        self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.now_ns(), self.get_name(), m.ERROR, message)))
+        self.report(m.ERROR, f"dropped {what}: {reason}")
+
+    def failed(self, reason: str) -> None:
+        """A callback raised: the step it was part of is lost, the next one holds unless commanded."""
+        self.report(m.ERROR, f"{reason} (the simulator runs on; the arm holds until the next command)")
 
     def close(self) -> None:
         summary = self.loop.stats.summary(self.loop.world.config.control_hz)

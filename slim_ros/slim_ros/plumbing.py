@@ -2,19 +2,24 @@
 
 from __future__ import annotations
 
+import inspect
+import time
 from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from slim_core.recording import messages as m
+from slim_core.recording import topics as rec
 from slim_core.recording.messages import fill_ros_message
 from slim_core.runtime.netns import require_confinement
 from slim_core.runtime.topics import LINKS
-from slim_core.runtime.validation import StampPolicy, validate_arm_command
+from slim_core.runtime.validation import Publisher, StampPolicy, TrustedSource, validate_arm_command
 
 
 def qos(topic: str) -> QoSProfile:
@@ -51,6 +56,80 @@ def command_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy:
         msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now_ns,
         frame_id=msg.header.frame_id, frames=frames, stamp_policy=stamp_policy,
     )
+
+
+class SourceCheck:
+    """A ``TrustedSource`` for one of a node's subscriptions: call ``admit(info)`` in its callback
+    (subscribe with a two-argument callback to get rclpy's MessageInfo)."""
+
+    def __init__(self, node: Node, topic: str, trusted_node: str, policy: StampPolicy) -> None:
+        self.node = node
+        self.source = TrustedSource(topic, Publisher(node.get_namespace(), trusted_node), policy)
+        self.subscription: Any = None
+
+    def admit(self, info: Mapping[str, Any]) -> None:
+        """Raises InvalidMessage unless the message with this MessageInfo may be acted on."""
+        topic = self.source.topic
+        publishers = [Publisher(i.node_namespace, i.node_name, bytes(i.endpoint_gid)) for i in self.node.get_publishers_info_by_topic(topic)]
+        self.source.admit(publishers, self.subscription.get_publisher_count(), int(info["source_timestamp"]),
+                          info.get("publication_sequence_number"), time.time_ns())
+
+
+class Reporter:
+    """A node's error and warning lines: to its log and to /diagnostics; the same line again
+    within ``repeat_s`` is counted, not repeated (a flood of bad messages must not become a
+    flood of reports)."""
+
+    def __init__(self, node: Node, repeat_s: float = 1.0) -> None:
+        self.node = node
+        self.repeat_s = repeat_s
+        self.publisher = node.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
+        self._last: dict[str, float] = {}
+        self.suppressed = 0
+
+    def __call__(self, level: int, message: str) -> None:
+        now = time.monotonic()
+        if now - self._last.get(message, -np.inf) < self.repeat_s:
+            self.suppressed += 1
+            return
+        self._last[message] = now
+        # rclpy's logger binds one severity to each call site: two calls, not one with a chosen method.
+        if level == m.ERROR:
+            self.node.get_logger().error(message)
+        else:
+            self.node.get_logger().warning(message)
+        stamp = self.node.get_clock().now().nanoseconds
+        self.publisher.publish(to_msg(DiagnosticArray, m.node_status(stamp, self.node.get_name(), level, message)))
+
+
+def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
+    """``callback`` (a subscription's or timer's) that never raises: an exception is passed to
+    ``on_failure`` as one line and the node runs on. Keeps the callback's arity, which rclpy
+    reads to decide whether to pass MessageInfo."""
+
+    def failed(error: Exception) -> None:
+        on_failure(f"{getattr(callback, '__name__', 'callback')} failed: {type(error).__name__}: {error}")
+
+    arity = len(inspect.signature(callback).parameters)
+    if arity == 0:
+        def wrapper():
+            try:
+                callback()
+            except Exception as error:  # noqa: BLE001 - the node must outlive any one callback
+                failed(error)
+    elif arity == 1:
+        def wrapper(msg):
+            try:
+                callback(msg)
+            except Exception as error:  # noqa: BLE001
+                failed(error)
+    else:
+        def wrapper(msg, info):
+            try:
+                callback(msg, info)
+            except Exception as error:  # noqa: BLE001
+                failed(error)
+    return wrapper
 
 
 def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:

@@ -19,9 +19,9 @@ from std_msgs.msg import Float64MultiArray
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
-from slim_core.runtime.validation import InvalidMessage, StampPolicy, validate_observation
+from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, validate_observation
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import command_action, qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, command_action, guarded, qos, run, stamp_ns, to_msg
 
 DECISION_STATUS = "safety_monitor/decision"
 _LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
@@ -41,6 +41,8 @@ class SafetyMonitorNode(Node):
         self.frames = tuple(declare("command_frames", ["world"], "frame_ids accepted on arm commands"))
         clamp_levels = declare("clamp_levels", 11, "fractions of the requested delta tried when clamping (1 ... 0)",
                                integer_range=[IntegerRange(from_value=2, to_value=101)])
+        observation_source = declare("observation_source", "panda_sim", "the only node whose /slim/observation is "
+                                     "used (any other publisher on the topic holds the arm and is reported)")
 
         config = WorldConfig(control_hz=control_hz)
         self.monitor = SafetyMonitor.for_world(config, clamp_levels)
@@ -48,42 +50,52 @@ class SafetyMonitorNode(Node):
         self.stamp_policy = StampPolicy(max_age_s=max_age_s)
         self.holding_reported = False
         self.close_gripper = False
+        self.observed_ns: int | None = None  # when the observation commands are judged against arrived
+        self.request_order = StampOrder("arm command request")
+        self.report = Reporter(self)
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
         self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
-        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
-        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
-        self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, self.on_request, qos(rec.ARM_COMMAND_REQUEST))
-        self.create_timer(1.0 / control_hz, self.on_watchdog)
+        self.observation_source = SourceCheck(self, rec.OBSERVATION, observation_source, StampPolicy(max_age_s=max_age_s))
+        self.observation_source.subscription = self.create_subscription(
+            Float64MultiArray, rec.OBSERVATION, guarded(self.on_observation, self.failed), qos(rec.OBSERVATION))
+        self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
+        self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
         self.get_logger().info(f"safety_monitor ready: hold after {timeout_s:g} s without commands")
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def on_observation(self, msg: Float64MultiArray) -> None:
+    def on_observation(self, msg: Float64MultiArray, info: dict) -> None:
         try:
+            self.observation_source.admit(info)
             obs = validate_observation(msg.data)
-        except InvalidMessage as error:
+            self.monitor.observe(obs)
+        except ValueError as error:  # InvalidMessage, or a state the monitor refuses: it now holds
+            self.observed_ns = None
             self.report(m.ERROR, f"dropped observation: {error}")
             return
-        self.monitor.observe(obs)
+        self.observed_ns = self.now_ns()
 
     def on_request(self, msg: Joy) -> None:
         now = self.now_ns()
+        stamp = stamp_ns(msg.header.stamp)
         try:
             action = command_action(msg, now, self.frames, self.stamp_policy)
+            self.request_order.check(stamp)
         except InvalidMessage as error:
             self.report(m.ERROR, f"dropped arm command: {error}")
             return
-        if self.monitor.obs is None:
-            self.report(m.WARN, "no observation yet: cannot judge commands, holding")
-            return
         self.watchdog.feed(now)
         self.holding_reported = False
+        if self.observed_ns is None or (now - self.observed_ns) * 1e-9 > self.stamp_policy.max_age_s:
+            self.report(m.WARN, "no fresh observation from the simulator: cannot judge commands, holding")
+            self.send(stamp, hold_action(self.close_gripper))
+            return
         decision = self.monitor.decide(action)
         self.close_gripper = bool(decision.action[-1] > 0)
         # Keep the request's stamp: downstream, staleness refers to the observation it answers.
-        self.pub_cmd.publish(to_msg(Joy, m.arm_command(stamp_ns(msg.header.stamp), decision.action, msg.header.frame_id)))
+        self.send(stamp, decision.action, msg.header.frame_id)
         self.publish_safety(now, decision)
         if decision.kind != FORWARD:  # every decision is on /slim/safety; the log gets at most one a second
             self.get_logger().warning(self.describe(decision), throttle_duration_sec=1.0)
@@ -97,7 +109,15 @@ class SafetyMonitorNode(Node):
             why = "no command received yet" if silence is None else f"no command for {silence:.2f} s"
             self.report(m.WARN, f"{why}: holding the arm")
             self.holding_reported = True
-        self.pub_cmd.publish(to_msg(Joy, m.arm_command(now, hold_action(self.close_gripper), self.frames[0])))
+        self.send(now, hold_action(self.close_gripper))
+
+    def send(self, stamp: int, action, frame_id: str | None = None) -> None:
+        self.pub_cmd.publish(to_msg(Joy, m.arm_command(stamp, action, frame_id or self.frames[0])))
+
+    def failed(self, reason: str) -> None:
+        """A callback raised: hold the arm and say so."""
+        self.report(m.ERROR, f"{reason}: holding the arm")
+        self.send(self.now_ns(), hold_action(self.close_gripper))
 
     @staticmethod
     def describe(decision: Decision) -> str:
@@ -122,14 +142,6 @@ class SafetyMonitorNode(Node):
             ],
         })
         self.pub_safety.publish(to_msg(DiagnosticArray, data))
-
-    def report(self, level: int, message: str) -> None:
-        # rclpy's logger binds one severity to each call site: two calls, not one with a chosen method.
-        if level == m.ERROR:
-            self.get_logger().error(message)
-        else:
-            self.get_logger().warning(message)
-        self.pub_diag.publish(to_msg(DiagnosticArray, m.node_status(self.now_ns(), self.get_name(), level, message)))
 
 
 def main(args: list[str] | None = None) -> int:

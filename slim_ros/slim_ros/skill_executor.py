@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 import torch
-from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
@@ -22,11 +21,11 @@ from std_msgs.msg import Float64MultiArray
 
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.recording import topics as rec
-from slim_core.recording.messages import ERROR, arm_command, node_status
+from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.validation import InvalidMessage
-from slim_ros.plumbing import qos, run, to_msg
+from slim_ros.plumbing import Reporter, guarded, qos, run, to_msg
 
 
 class SkillExecutorNode(Node):
@@ -47,9 +46,11 @@ class SkillExecutorNode(Node):
         torch.set_num_threads(torch_threads)
         self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic)
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND_REQUEST, qos(rec.ARM_COMMAND_REQUEST))
-        self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
-        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
-        self.create_subscription(Float64MultiArray, rec.SKILL, self.on_skill, qos(rec.SKILL))
+        self.report = Reporter(self)
+        # A failing callback sends nothing: the monitor's watchdog then holds the arm.
+        failed = lambda reason: self.reject(f"{reason} (no command sent: the monitor holds the arm)")  # noqa: E731
+        self.create_subscription(Float64MultiArray, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
+        self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
         if list(initial_skill) != [0.0]:
             self._select(initial_skill)
         self.get_logger().info(f"skill_executor ready: {self.executor_core.policy.description}")
@@ -100,8 +101,7 @@ class SkillExecutorNode(Node):
         self.get_logger().info("inference (validate + policy + publish): " + json.dumps(summary))
 
     def reject(self, reason: str) -> None:
-        self.get_logger().error(reason)
-        self.pub_diag.publish(to_msg(DiagnosticArray, node_status(self.get_clock().now().nanoseconds, self.get_name(), ERROR, reason)))
+        self.report(ERROR, reason)
 
 
 def main(args: list[str] | None = None) -> int:
