@@ -156,3 +156,32 @@ def test_executor_loads_the_policy_file_it_is_given_and_refuses_a_missing_one(tm
         other.shutdown()
     with pytest.raises(FileNotFoundError, match="does not exist"):
         start_graph({"skill_executor": {"policy_path": str(tmp_path / "missing.pt")}})
+
+
+def test_a_failing_callback_holds_the_arm_and_is_reported(graph, monkeypatch):
+    probe, monitor = graph.probe, graph.nodes["safety_monitor"]
+
+    def broken(action):
+        raise RuntimeError("prediction blew up")
+
+    monkeypatch.setattr(monitor.monitor, "decide", broken)
+    request = probe.joy([0.5, 0, 0, 0, 0, 0])
+    probe.pub_request.publish(request)
+    expect_rejection(graph, "safety_monitor", "on_request failed: RuntimeError: prediction blew up: holding the arm")
+    graph.spin_until(lambda: probe.commands and np.allclose(probe.commands[-1].axes, 0.0), 5, "a hold after the failure")
+    monkeypatch.undo()
+    good = probe.joy([0.1, 0, 0, 0, 0, 0])  # the node is still running and deciding
+    probe.pub_request.publish(good)
+    graph.spin_until(lambda: any(c.header.stamp == good.header.stamp for c in probe.commands), 5, "the next request forwarded")
+
+
+def test_a_policy_with_nan_weights_is_refused_at_load(tmp_path):
+    import torch
+
+    from slim_core.learning.policy import SkillPolicy
+
+    state = SkillPolicy.untrained(seed=0).state_dict()
+    state["actor"] = {k: v.clone().fill_(float("nan")) if "weight" in k else v for k, v in state["actor"].items()}
+    torch.save(state, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match=r"nan.pt: NaN or Inf in actor\.body\.0\.weight.*refusing to act with it"):
+        start_graph({"skill_executor": {"policy_path": str(tmp_path / "nan.pt")}})

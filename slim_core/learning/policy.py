@@ -20,6 +20,23 @@ from slim_core.learning.networks import Actor, RunningNorm, StatePhi
 from slim_core.learning.skills import SKILL_DIM
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
+# What a policy file may ask for: far above any policy slim trains, far below a layer that
+# would take the machine's memory (4096 x 4096 float32 is 64 MB).
+MAX_HIDDEN_LAYERS, MAX_HIDDEN_WIDTH = 8, 4096
+MAX_DESCRIPTION_CHARS = 500
+
+
+def printable(text: str, limit: int = MAX_DESCRIPTION_CHARS) -> str:
+    """``text`` safe to print: control characters (terminal escapes, newlines) escaped, length capped."""
+    escaped = "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in str(text))
+    return escaped if len(escaped) <= limit else escaped[:limit] + f"... ({len(escaped) - limit} more characters)"
+
+
+def _check_layers(name: str, hidden) -> tuple[int, ...]:
+    hidden = tuple(hidden)
+    if not (1 <= len(hidden) <= MAX_HIDDEN_LAYERS and all(isinstance(h, int) and 1 <= h <= MAX_HIDDEN_WIDTH for h in hidden)):
+        raise ValueError(f"{name} {printable(repr(hidden), 80)} is outside 1..{MAX_HIDDEN_LAYERS} layers of 1..{MAX_HIDDEN_WIDTH} units")
+    return hidden
 
 
 def default_policy_path() -> Path:
@@ -80,19 +97,35 @@ class SkillPolicy:
 
     @classmethod
     def load(cls, path: str | Path) -> "SkillPolicy":
-        """Load a policy file or a training checkpoint (file, or run folder with checkpoint.pt)."""
+        """Load a policy file or a training checkpoint (file, or run folder with checkpoint.pt).
+
+        A file that is not a sound policy (missing parts, a config asking for layers beyond
+        ``MAX_HIDDEN_LAYERS`` x ``MAX_HIDDEN_WIDTH``, NaN or Inf weights) raises ValueError
+        with a one-line reason; its description is made printable (``printable``)."""
         state = load_checkpoint(path)
-        state = state.get("policy", state)
-        config = TrainConfig.from_json(state["config"])
-        actor = Actor(config.actor_hidden, config.init_log_std)
-        actor.load_state_dict(state["actor"])
-        obs_norm = RunningNorm(OBS_DIM)
-        obs_norm.load_state_dict(state["obs_norm"])
-        phi = None
-        if "phi" in state:
-            phi = StatePhi(torch.as_tensor(OBS.indices(list(config.skill_input))), config.phi_hidden)
-            phi.load_state_dict(state["phi"])
-        return cls(actor, obs_norm, config, state["description"], phi)
+        try:
+            state = state.get("policy", state)
+            config = TrainConfig.from_json(state["config"])
+            actor = Actor(_check_layers("actor_hidden", config.actor_hidden), config.init_log_std)
+            actor.load_state_dict(state["actor"])
+            obs_norm = RunningNorm(OBS_DIM)
+            obs_norm.load_state_dict(state["obs_norm"])
+            phi = None
+            if "phi" in state:
+                phi = StatePhi(torch.as_tensor(OBS.indices(list(config.skill_input))), _check_layers("phi_hidden", config.phi_hidden))
+                phi.load_state_dict(state["phi"])
+            description = printable(state["description"])
+        except KeyError as error:
+            raise ValueError(f"policy file {path} lacks {printable(str(error), 80)}: not a slim policy") from None
+        except (AttributeError, TypeError, ValueError, RuntimeError) as error:
+            reason = (str(error).splitlines() or [type(error).__name__])[0]
+            raise ValueError(f"policy file {path}: {printable(reason, 300)}") from None
+        modules = {"actor": actor, "obs_norm": obs_norm, **({"phi": phi} if phi is not None else {})}
+        bad = [f"{name}.{key}" for name, module in modules.items() for key, tensor in module.state_dict().items()
+               if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())]
+        if bad:
+            raise ValueError(f"policy file {path}: NaN or Inf in {', '.join(bad[:3])}: refusing to act with it")
+        return cls(actor, obs_norm, config, description, phi)
 
     def state_dict(self) -> dict:
         state = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import sys
 import time
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -142,6 +143,7 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
     require_confinement("this node")
     rclpy.init(args=args)
     nodes: list[Node] = []
+    code = 0
     try:
         executor = SingleThreadedExecutor()
         for factory in factories:
@@ -150,6 +152,9 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ValueError, FileNotFoundError) as error:  # bad parameters or files: one line, not a traceback
+        print(f"{getattr(factory, '__name__', 'node')}: {error}", file=sys.stderr)
+        code = 1
     finally:
         for node in nodes:
             close = getattr(node, "close", None)
@@ -157,4 +162,4 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
                 close()
             node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
