@@ -27,6 +27,22 @@ _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
 _REST_SPEED = 1e-3  # m/s and rad/s: a cube this slow has settled
 
 
+def _require_int(name: str, value, low: int, high: int | None = None) -> None:
+    """ValueError naming ``name`` unless value is an integer in [low, high]."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        raise ValueError(f"{name} must be {'in ' + str(low) + '..' + str(high) if high is not None else '>= ' + str(low)}, got {value}")
+
+
+def _require_real(name: str, value, positive: bool = False) -> None:
+    """ValueError naming ``name`` unless value is a finite real number (> 0 when ``positive``, else >= 0)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not np.isfinite(value):
+        raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if (positive and value <= 0) or value < 0:
+        raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Everything that defines the world. Defaults follow the paper's setup."""
@@ -61,14 +77,34 @@ class WorldConfig:
     episodes start from rest and coverage counts only what the robot did."""
 
     def __post_init__(self) -> None:
+        # Each field on its own first, so the error names it (a bad control_hz would otherwise
+        # surface as a division by zero in substeps_per_control).
+        _require_int("n_cubes", self.n_cubes, 1, 8)
+        _require_int("osc_substeps", self.osc_substeps, 1)
+        _require_int("episode_steps", self.episode_steps, 1)
+        for name in ("control_hz", "physics_dt", "max_delta_pos", "max_delta_rot", "cube_area_size"):
+            _require_real(name, getattr(self, name), positive=True)
+        _require_real("settle_max_s", self.settle_max_s)
+        if not isinstance(self.terminate_on_object_off_table, bool):
+            raise ValueError(f"terminate_on_object_off_table must be a bool, got {self.terminate_on_object_off_table!r}")
+        if not isinstance(self.gains, OscGains) or not isinstance(self.safety, SafetyConfig):
+            raise ValueError("gains must be an OscGains and safety a SafetyConfig")
+        center = np.asarray(self.cube_area_center, dtype=object).reshape(-1)
+        if center.size != 2:
+            raise ValueError(f"cube_area_center must be (x, y), got {self.cube_area_center!r}")
+        for value in center:
+            _require_real("cube_area_center", value)
+        # The whole start square on the table, with room for a cube's half diagonal at its edges.
+        low = np.asarray(panda.TABLE_CENTER_XY) - np.asarray(panda.TABLE_HALF[:2]) + np.sqrt(2) * panda.CUBE_HALF
+        high = np.asarray(panda.TABLE_CENTER_XY) + np.asarray(panda.TABLE_HALF[:2]) - np.sqrt(2) * panda.CUBE_HALF
+        half = self.cube_area_size / 2
+        if np.any(center.astype(float) - half < low) or np.any(center.astype(float) + half > high):
+            raise ValueError(f"cube_area_center {tuple(self.cube_area_center)} with cube_area_size {self.cube_area_size} "
+                             f"puts cubes off the table (x {low[0]:.3f}..{high[0]:.3f}, y {low[1]:.3f}..{high[1]:.3f} m)")
         if self.substeps_per_control % self.osc_substeps:
             raise ValueError(
                 f"physics steps per control step ({self.substeps_per_control}) must be a multiple of osc_substeps ({self.osc_substeps})"
             )
-        if self.episode_steps < 1:
-            raise ValueError("episode_steps must be >= 1")
-        if self.max_delta_pos <= 0 or self.max_delta_rot <= 0:
-            raise ValueError("max deltas must be positive")
 
     @property
     def substeps_per_control(self) -> int:
@@ -115,8 +151,11 @@ class PandaWorld:
     """
 
     def __init__(self, config: WorldConfig = WorldConfig(), n_envs: int = 1, seed: int = 0, n_threads: int = 0) -> None:
-        if n_envs < 1:
-            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        if not isinstance(config, WorldConfig):
+            raise ValueError(f"config must be a WorldConfig, got {type(config).__name__}")
+        _require_int("n_envs", n_envs, 1)
+        _require_int("seed", seed, 0)
+        _require_int("n_threads", n_threads, 0)
         self.config = config
         self.n_envs = n_envs
         self.n_threads = n_threads or min(2, n_envs)
@@ -224,7 +263,8 @@ class PandaWorld:
     def step(self, actions: np.ndarray) -> StepResult:
         """Apply one action per world for one control step. actions: (N, 7), see ``ACTION``.
 
-        Values outside [-1, 1] are clipped. NaN/Inf or a wrong shape raise ValueError
+        Values outside [-1, 1] are clipped. NaN/Inf, a wrong shape or anything but real numbers (strings,
+        complex, bools, integers beyond int64) raise ValueError
         before anything changes.
         """
         actions = self._validated(actions)
@@ -392,7 +432,10 @@ class PandaWorld:
 
     # ------------------------------------------------------------------ internals
     def _validated(self, actions: np.ndarray) -> np.ndarray:
-        actions = np.asarray(actions, dtype=np.float64)
+        raw = np.asarray(actions)
+        if raw.dtype.kind not in "iuf":  # strings, complex, bools and objects (ints beyond int64) are not actions
+            raise ValueError(f"actions must be real numbers, got dtype {raw.dtype}; nothing was applied")
+        actions = raw.astype(np.float64)
         if actions.shape != (self.n_envs, ACTION_DIM):
             raise ValueError(f"actions must have shape ({self.n_envs}, {ACTION_DIM}), got {actions.shape}")
         bad = ~np.isfinite(actions)
