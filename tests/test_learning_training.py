@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import torch
 
 from slim_core.cli import main
 from slim_core.learning.checkpoint import load_checkpoint
-from slim_core.learning.config import CriticSpec, get_config
+from slim_core.learning.config import CriticSpec, TrainConfig, get_config
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.runner import Budget, Trainer
 from slim_core.learning.skills import sample_skills
@@ -127,6 +128,39 @@ def test_cli_train_resume_eval_and_export(tmp_path, capsys):
     card = (tmp_path / "shipped" / "MODEL_CARD.md").read_text()
     assert "8,192 env steps" in card and f"{summary['coverage_mean']:.1f} +- " in card
     assert main(["export-policy", str(policy_file), str(tmp_path / "again.pt")]) == 2  # not a checkpoint
+    # Re-export onto the shipped file: refused without --force; with it, hand-written notes stay.
+    (tmp_path / "shipped" / "MODEL_CARD.md").write_text(card + "\n## How we chose it\nhand-written\n")
+    assert main(["export-policy", str(run), str(policy_file), "--eval", str(run / "skills.json")]) == 2
+    assert main(["export-policy", str(run), str(policy_file), "--eval", str(run / "skills.json"), "--force"]) == 0
+    again = (tmp_path / "shipped" / "MODEL_CARD.md").read_text()
+    assert again.count("## How we chose it\nhand-written") == 1 and again.count("8,192 env steps") == 1
+    assert "uniform on S^5" in again and "lift fraction" in again
+
+
+def test_cli_train_set_overrides_and_resume_conflicts(tmp_path, capsys):
+    run = tmp_path / "run"
+    args = ["train", "--steps", "1024", "--n-envs", "16", "--threads", "1", "--out", str(run), "--no-progress"]
+    assert main(args + ["--set", "reach_eps=0.002", "--set", "skill_input=object_pos,object_quat", "--set", "rollout_steps=64"]) == 0
+    config = TrainConfig.from_json(load_checkpoint(run)["config"])
+    assert config.reach_eps == 0.002 and config.skill_input == ("object_pos", "object_quat") and config.n_envs == 16
+    capsys.readouterr()
+    assert main(args[:-3] + ["--out", str(tmp_path / "bad"), "--set", "no_such_field=1"]) == 2
+    assert "no_such_field" in capsys.readouterr().err
+    assert main(args[:-3] + ["--out", str(tmp_path / "bad"), "--set", "n_envs=2.5"]) == 2
+    for conflicting in (["--config", "lsd"], ["--seed", "3"], ["--n-envs", "8"], ["--set", "reach_eps=1"]):
+        capsys.readouterr()
+        assert main(["train", "--resume", str(run), "--steps", "2048", "--no-progress", *conflicting]) == 2
+        assert "--resume continues the run" in capsys.readouterr().err
+    assert load_checkpoint(run)["env_steps"] == 1024
+
+
+def test_eval_skills_never_writes_into_the_shipped_policy_folder_by_default(tmp_path):
+    from slim_core.commands.learning import default_eval_dir
+
+    shipped = default_policy_path()
+    assert default_eval_dir(shipped) == Path("runs/eval-slim")
+    assert default_eval_dir(tmp_path) == tmp_path  # a run folder
+    assert default_eval_dir(tmp_path / "checkpoint.pt") == tmp_path
 
 
 def test_skill_policy_api(tmp_path):

@@ -170,6 +170,38 @@ CONFIGS: dict[str, TrainConfig] = {
 }
 
 
+def parse_overrides(assignments: list[str]) -> dict:
+    """``["lr=1e-4", "skill_input=object_pos,object_quat"]`` -> typed field overrides.
+
+    Values are read as JSON where they parse (numbers, booleans, lists), else as text; a field
+    that holds a tuple takes a JSON list or a comma-separated list. ``critics`` is set by the
+    named configuration, not here.
+    """
+    types = {f.name: f.type for f in dataclasses.fields(TrainConfig)}
+    overrides: dict = {}
+    for assignment in assignments:
+        key, sep, text = assignment.partition("=")
+        key = key.strip()
+        if not sep or key not in types:
+            raise ValueError(f"--set {assignment!r}: expected FIELD=VALUE with FIELD one of {', '.join(sorted(types))}")
+        if key == "critics":
+            raise ValueError("--set critics=...: critics come from --config (a named configuration)")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        if str(types[key]).startswith("tuple"):
+            value = tuple(value) if isinstance(value, list) else tuple(v.strip() for v in str(value).split(",") if v.strip())
+            if "int" in str(types[key]):
+                value = tuple(int(v) for v in value)
+        elif types[key] == "float" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            value = float(value)
+        elif types[key] in ("int", "float", "bool") and type(value).__name__ != types[key]:
+            raise ValueError(f"--set {assignment!r}: {key} takes a {types[key]}")
+        overrides[key] = value
+    return overrides
+
+
 def get_config(name: str, **overrides) -> TrainConfig:
     """The named configuration, with any field overridden (e.g. ``n_envs=8``)."""
     if name not in CONFIGS:

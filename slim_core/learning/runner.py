@@ -46,6 +46,14 @@ class Budget:
             raise ValueError("budgets must be positive")
 
 
+def _progress_bar(budget: Budget, env_steps: int, name: str, disable: bool) -> tqdm:
+    """Percentage and ETA of the budget: env steps when a step budget is given, else seconds."""
+    if budget.env_steps is not None:
+        return tqdm(total=budget.env_steps, initial=min(env_steps, budget.env_steps), unit="step", unit_scale=True, disable=disable, desc=name)
+    return tqdm(total=round(60 * budget.minutes), unit="s", disable=disable, desc=f"{name} (time budget)",
+                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s [{elapsed}<{remaining}{postfix}]")
+
+
 class Trainer:
     """One training run of ``config`` on ``PandaWorld``, writing into ``out_dir``."""
 
@@ -143,16 +151,18 @@ class Trainer:
         self.logger = self.logger or RunLogger(self.out_dir)
         session_start = time.perf_counter()
         stats: dict[str, float] = {}
-        bar = tqdm(total=budget.env_steps, initial=self.env_steps, unit="step", unit_scale=True, disable=not progress, desc=self.config.name)
+        bar = _progress_bar(budget, self.env_steps, self.config.name, disable=not progress)
         try:
             while True:
+                elapsed = time.perf_counter() - session_start
                 if budget.env_steps is not None and self.env_steps >= budget.env_steps:
                     break
-                if budget.minutes is not None and time.perf_counter() - session_start >= 60.0 * budget.minutes:
+                if budget.minutes is not None and elapsed >= 60.0 * budget.minutes:
                     break
                 stats = self.train_iteration()
                 self.logger.log(self.env_steps, stats)
-                bar.update(self.rollout.steps * self.rollout.n_envs)
+                # The bar counts whichever budget binds: env steps, or seconds of a time budget.
+                bar.update(self.env_steps - bar.n if budget.env_steps is not None else round(time.perf_counter() - session_start) - bar.n)
                 bar.set_postfix_str(self._summary(stats))
                 if self.iteration % self.checkpoint_every == 0:
                     self.save()
@@ -164,7 +174,7 @@ class Trainer:
         return stats
 
     def _summary(self, stats: dict[str, float]) -> str:
-        parts = [f"{stats['perf/steps_per_s']:.0f} st/s"]
+        parts = [f"{self.env_steps / 1e6:.2f}M steps", f"{stats['perf/steps_per_s']:.0f} st/s"]
         parts += [f"{key.split('/')[1]} {value:.3g}" for key, value in stats.items() if key.startswith("rewards/")]
         parts.append(f"safe {stats['charts/safety_rate']:.3f}")
         return ", ".join(parts)
