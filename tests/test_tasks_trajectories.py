@@ -22,9 +22,12 @@ def test_six_trajectories_of_five_points_reachable_from_every_start_and_one_lift
         assert trajectory.offsets.shape == (5, 3)
         trajectory.in_world(START_CORNERS)  # raises if any point leaves the reachable area
     assert max(get_trajectory(n).offsets[:, 2].max() for n in names) >= 0.10
+    for name in names:  # no point for free at the start; every next point needs the cube to move
+        offsets = get_trajectory(name).offsets
+        assert np.linalg.norm(offsets[0]) >= 0.06 and np.linalg.norm(np.diff(offsets, axis=0), axis=1).min() >= 0.04
     # The start frame: x, y offset the start centre, z is the height above resting.
     points = get_trajectory("lift").in_world(np.array([0.5, 0.0, 0.0249]))
-    assert points[2].tolist() == pytest.approx([0.5, 0.0, RESTING_Z + 0.12])
+    assert points[1].tolist() == pytest.approx([0.5, 0.0, RESTING_Z + 0.12])
 
 
 def test_bad_trajectories_are_refused():
