@@ -79,6 +79,11 @@ def test_make_selector_finds_zero_shot_and_refuses_what_cannot_work():
         make_selector("rollout", policy)
     with pytest.raises(ValueError, match="takes no argument"):
         make_selector("zero_shot:3", policy)
+    baseline = make_selector("random_skills:7", SkillPolicy.untrained())  # needs no phi
+    z = baseline.select(np.zeros((4, 42)), np.zeros((4, 3)))
+    assert np.allclose(np.linalg.norm(z, axis=1), 1.0) and not np.allclose(z[0], z[1])
+    with pytest.raises(ValueError, match="integer seed"):
+        make_selector("random_skills:x", policy)
     with pytest.raises(ValueError, match="unknown task"):
         make_selector("zero_shot", policy, task="stacking")
 

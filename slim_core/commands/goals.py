@@ -13,7 +13,7 @@ def register_eval(kinds: argparse._SubParsersAction) -> None:
     """Add ``trajectories`` to the ``slim eval`` group."""
     parser = kinds.add_parser("trajectories", help="Table I: follow the six trajectories and build Line/Pyramid with a skill controller")
     parser.add_argument("policy", type=Path, help="skills: policy file, checkpoint.pt or run folder")
-    parser.add_argument("--controller", default="zero_shot", help="skill selector: zero_shot (default), or NAME:ARG of a slim_core.control module (e.g. hrl:PATH)")
+    parser.add_argument("--controller", default="zero_shot", help="skill selector: zero_shot (default), random_skills[:SEED] (goal-blind baseline), or NAME[:ARG] of any slim_core.control module with make_selector (e.g. hrl:PATH)")
     parser.add_argument("--runs", type=int, default=10, help="runs per row from random start states (default 10)")
     parser.add_argument("--steps-per-point", type=int, default=100, help="control steps per point before it is missed (default 100 = 5 s)")
     parser.add_argument("--steps-per-selection", type=int, default=25, help="K: low-level steps per skill selection (default 25)")

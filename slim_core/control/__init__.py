@@ -5,7 +5,7 @@ Every controller is a ``SkillSelector``: the goal-conditioned rollout
 as in the METRA/LSD downstream setups) and whenever the planner hands out a new goal.
 ``make_selector("NAME[:ARG]", policy, task)`` builds one from a command-line spec by calling
 ``make_selector(arg, policy, task)`` of the module ``slim_core.control.NAME``: ``zero_shot``
-ships here; a module that defines the same function (e.g. ``hrl`` with ``hrl:PATH``) plugs
+and the goal-blind baseline ``random_skills`` ship here; a module that defines the same function (e.g. ``hrl`` with ``hrl:PATH``) plugs
 in without changes to the planner, the rollout or ``slim eval trajectories``.
 """
 
@@ -45,7 +45,7 @@ def make_selector(spec: str, policy: "SkillPolicy", task: str = "position") -> S
     name, _, arg = spec.partition(":")
     module_name = f"slim_core.control.{name}"
     if not name.isidentifier() or name in ("rollout", "planner") or importlib.util.find_spec(module_name) is None:
-        raise ValueError(f"unknown controller {spec!r}; known: zero_shot (hrl:PATH where slim_core.control.hrl exists)")
+        raise ValueError(f"unknown controller {spec!r}; known: zero_shot, random_skills[:SEED] (and hrl:PATH where slim_core.control.hrl exists)")
     module = importlib.import_module(module_name)
     if not hasattr(module, "make_selector"):
         raise ValueError(f"unknown controller {spec!r}: {module_name} defines no make_selector")
