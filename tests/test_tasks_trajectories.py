@@ -11,7 +11,8 @@ from slim_core.tasks.position import RESTING_Z
 from slim_core.tasks.trajectories import MAX_POINTS, get_trajectory, trajectory_names, validate_points
 from slim_core.world.model import CUBE_HALF
 
-START_CORNERS = np.array([[0.38, -0.12, 0.025], [0.62, 0.12, 0.025], [0.38, 0.12, 0.025], [0.62, -0.12, 0.025]])
+# The start square's corners plus the 2.5 cm a cube can tip sideways while it settles (measured 2.5).
+START_CORNERS = np.array([[0.355, -0.145, 0.025], [0.645, 0.145, 0.025], [0.355, 0.145, 0.025], [0.645, -0.145, 0.025]])
 
 
 def test_six_trajectories_of_five_points_reachable_from_every_start_and_one_lifts_10_cm():

@@ -2,9 +2,9 @@
 
 Points are given in the cube's start frame (``cube_start``, stated in the file): x and y offset
 the cube's start centre, z is the height above a cube resting on the table.
-``Trajectory.in_world(start)`` places them for one run. Every offset stays within 13 cm of
-the start in x and y, so that from any start in the 24 x 24 cm square every point lies in the
-reachable area (``slim_core.tasks.position``).
+``Trajectory.in_world(start)`` places them for one run. Every offset stays within 10 cm of
+the start in x and y, so that from any start (the 24 x 24 cm square, plus up to 2.5 cm a cube tips
+sideways while it settles) every point lies in the reachable area (``slim_core.tasks.position``).
 """
 
 from __future__ import annotations
