@@ -47,13 +47,17 @@ def policy_with_phi(path) -> str:
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
-    policy = policy_with_phi(tmp_path_factory.mktemp("goals") / "policy.pt")
+    folder = tmp_path_factory.mktemp("goals")
+    policy = policy_with_phi(folder / "policy.pt")
     graph = start_graph({
         "panda_sim": {"real_time_factor": 1.0, "seed": 1, "episode_steps": 100_000},
         "skill_executor": {"policy_path": policy},
+        "safety_monitor": {},
         "hrl_controller": {"policy_path": policy, "steps_per_selection": 5},
         "waypoint_planner": {"waypoint_timeout_s": TIMEOUT_S},
+        "recorder": {"output_dir": str(folder / "bag")},
     })
+    graph.bag = folder / "bag"
     probe = graph.probe
     graph.status, graph.skills, graph.goals = [], [], []
     probe.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, graph.status.append, qos(rec.PLANNER_STATUS))
@@ -81,8 +85,9 @@ def path_msg(points, stamp_ns=0, frame_id="world") -> Path:
 
 
 def test_every_input_topic_matches_a_ros_default_qos_publisher(graph):
-    # waypoints: planner + controller; goal, skill: controller / executor + this test's probe; reset: sim + planner
-    expected = {rec.WAYPOINTS: 2, rec.GOAL: 2, rec.ARRANGEMENT: 1, rec.ACTIVE_CUBE: 1, rec.RESET: 2, rec.SKILL: 2}
+    # Besides the recorder: waypoints: planner + controller; goal, skill: controller / executor + this
+    # test's probe; reset: sim + planner
+    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 2, rec.RESET: 3, rec.SKILL: 3}
     graph.spin_until(lambda: all(graph.pub[t].get_subscription_count() >= n for t, n in expected.items()), 10,
                      "every node's subscription to match")
     assert {t: graph.pub[t].get_subscription_count() for t in expected} == expected
@@ -100,11 +105,13 @@ def test_a_path_from_slim_ros_send_starts_a_plan_and_the_controller_picks_skills
     chosen = lambda: [s.data for s in graph.skills if len(s.data)]  # noqa: E731 (an empty z stops when the plan ends)
     graph.spin_until(lambda: len(chosen()) >= 2, 5, "the controller's skills")
     assert all(len(z) == 6 and np.isclose(np.linalg.norm(z), 1.0) for z in chosen())
+    graph.spin_until(lambda: planner(graph)["state"] in ("reached", "failed"), 10, "plan 1 to end (each point: reached or 10 steps)")
+    graph.plan_1 = planner(graph)  # the planner's own numbers; the bag's analysis must give them exactly
 
 
 def test_bad_input_is_refused_on_diagnostics_and_the_plan_runs_on(graph):
-    far = [[0.3, 0.2, 0.025], [0.7, -0.2, 0.025]]
-    graph.pub[rec.WAYPOINTS].publish(path_msg(far))  # a plan that will not finish during this test
+    far = [[0.3, 0.2, 0.025], [0.7, -0.2, 0.025]] * 30  # 60 points, 0.5 s each: runs through this test
+    graph.pub[rec.WAYPOINTS].publish(path_msg(far))
     graph.spin_until(lambda: planner(graph)["plan"] == "2", 5, "plan 2")
     now = graph.probe.get_clock().now().nanoseconds
     stale = path_msg(far, stamp_ns=now - 10 * 10**9)
@@ -116,17 +123,17 @@ def test_bad_input_is_refused_on_diagnostics_and_the_plan_runs_on(graph):
     cases = [(graph.pub[rec.WAYPOINTS], msg) for msg in (stale, nan, below, frame, many)] + [(graph.pub[rec.ARRANGEMENT], slots)]
     for publisher, msg in cases:
         publisher.publish(msg)
-    reasons = ["stale", "not finite", "below the table top", "unknown frame_id 'map'", "101 points, at most 100",
+    reasons = ["stale", "NaN or Inf", "below the table top", "unknown frame_id 'map'", "101 points, at most 100",
                "arrangement has 2 poses, the world has 1 cubes"]
     graph.spin_until(lambda: len(graph.probe.statuses("waypoint_planner")) >= len(reasons), 5, "six rejections")
     messages = graph.probe.statuses("waypoint_planner")  # topics are not ordered with each other
     assert all(sum(reason in message for message in messages) == 1 for reason in reasons), messages
     graph.spin_for(0.1)
-    assert planner(graph)["plan"] == "2" and planner(graph)["state"] in ("active", "failed")
-    goal = graph.nodes["hrl_controller"].loop.goal
+    assert planner(graph)["plan"] == "2" and planner(graph)["state"] == "active"
     graph.pub[rec.GOAL].publish(to_msg(PoseStamped, m.pose_stamped(0, [0.5, 0.0, np.inf], m.IDENTITY_QUAT)))
-    graph.spin_until(lambda: any("not finite" in s for s in graph.probe.statuses("hrl_controller")), 5, "the controller's rejection")
-    assert graph.nodes["hrl_controller"].loop.goal is goal
+    graph.spin_until(lambda: any("NaN or Inf" in s for s in graph.probe.statuses("hrl_controller")), 5, "the controller's rejection")
+    goal = graph.nodes["hrl_controller"].loop.goal.position  # still the plan's, never the rejected one
+    assert any(np.array_equal(goal, point) for point in far)
 
 
 def test_a_waypoint_times_out_and_an_empty_path_cancels_and_stops_the_skill(graph):
@@ -141,5 +148,24 @@ def test_a_waypoint_times_out_and_an_empty_path_cancels_and_stops_the_skill(grap
     graph.pub[rec.WAYPOINTS].publish(path_msg(np.zeros((0, 3))))
     graph.spin_until(lambda: planner(graph)["state"] == "idle", 5, "the cancel")
     graph.spin_until(lambda: any(len(s.data) == 0 for s in graph.skills), 5, "the empty z that stops the executor")
-    assert graph.nodes["hrl_controller"].loop.state == "idle"
-    assert graph.nodes["skill_executor"].executor_core.skill is None
+    # A goal the planner sent just before the cancel may still land; its end-of-plan status cancels it again.
+    stopped = lambda: graph.nodes["hrl_controller"].loop.state == "idle" and graph.nodes["skill_executor"].executor_core.skill is None  # noqa: E731
+    graph.spin_until(stopped, 5, "controller idle and executor without a skill")
+    graph.spin_for(0.5)
+    assert stopped()
+
+
+def test_the_bag_alone_gives_the_planners_own_numbers(graph):
+    from slim_core.recording.analyze import plan_arrays_from_bag, run_metrics
+    from slim_core.recording.bag import BagReader
+
+    graph.remove("recorder")  # closes the bag
+    bag = BagReader(graph.bag)
+    for topic in (rec.PLAN, rec.PLANNER_STATUS, rec.CONTROLLER_STATUS, rec.GOAL, rec.WAYPOINTS, rec.ACTIVE_CUBE):
+        assert bag.counts().get(topic, 0) > 0, topic
+    online = graph.plan_1
+    result = run_metrics(plan_arrays_from_bag(bag, plan=1))
+    assert result["trajectory/points_success"] == int(online["points_reached"])
+    assert result["trajectory/max_distance"] == float(online["max_distance_so_far"])  # exactly: the same floats
+    assert result["trajectory/overall_success"] == float(online["state"] == "reached")
+    assert 0.0 <= result["trajectory/safety_rate"] <= 1.0

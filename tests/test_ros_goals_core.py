@@ -83,7 +83,9 @@ def test_planner_loop_ends_reached_or_failed():
     loop.follow(POINTS[:2])
     loop.step(POINTS[0][None])
     loop.step(POINTS[1][None])
-    assert loop.state == REACHED and loop.goal is None
+    assert loop.state == REACHED and loop.goal is None and loop.status()["pursued"] == 1  # the last judged step
+    loop.step(POINTS[1][None])
+    assert loop.status()["pursued"] is None  # after the end nothing is judged
     loop.follow(POINTS[:1])
     loop.step(np.array([[0.3, 0.2, 0.025]]))
     assert loop.state == FAILED and "missed points [0]" in loop.status()["reason"]
@@ -157,10 +159,14 @@ def test_send_builds_each_message_and_refuses_bad_input_in_one_line():
     from slim_core.recording import topics as rec
     from slim_core.runtime.sending import outgoing
 
-    straight = outgoing("waypoints", ["1"])  # row 1 of Table I, placed at the cube
+    straight = outgoing("waypoints", ["1"])  # row 1 of Table I, placed at the cube's position
     assert straight.topic == rec.WAYPOINTS and straight.needs_cube and straight.msgtype == "nav_msgs/msg/Path"
-    poses = straight.build(5, np.array([0.5, 0.0, 0.025]))["poses"]
-    assert len(poses) == 5 and poses[0]["pose"]["position"]["x"] == pytest.approx(0.5 + 0.025)
+    from slim_core.tasks.trajectories import get_trajectory, trajectory_names
+
+    start = np.array([0.5, 0.0, 0.025])
+    poses = straight.build(5, start)["poses"]
+    expected = get_trajectory(trajectory_names()[0]).in_world(start)
+    assert [[p["pose"]["position"][k] for k in "xyz"] for p in poses] == expected.tolist()
     assert len(outgoing("waypoints", ["0.5,0,0.025;0.55,0,0.025"]).build(5, None)["poses"]) == 2
     assert outgoing("cancel", []).build(5, None)["poses"] == []
     assert outgoing("reset", ["7"]).build(5, None) == {"data": 7}

@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     commands = parser.add_subparsers(dest="ros_command", metavar="COMMAND")
     run_parser = commands.add_parser("run", help="start sim + skill executor + safety monitor (ros2 launch stand-in)")
     run_parser.add_argument("--skill", type=float, nargs=6, metavar="Z", help="skill vector z to run (normalized); default: wait for /slim/skill")
-    run_parser.add_argument("--policy", default="", help="policy file (default: policies/slim/policy.pt, untrained if missing)")
+    run_parser.add_argument("--policy", default="", help="skill policy file for the executor and the controller (default: policies/slim/policy.pt)")
     run_parser.add_argument("--record", metavar="DIR", help="also record every graph topic to this new bag folder")
     run_parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: until Ctrl-C)")
     run_parser.add_argument("--real-time-factor", type=float, default=1.0, help="simulated / wall time; 0 = as fast as the graph answers")
@@ -79,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {
         "panda_sim": {"real_time_factor": args.real_time_factor, "stats_path": str(stats_path)},
         "skill_executor": {"policy_path": args.policy, **({"initial_skill": list(args.skill)} if args.skill else {})},
+        "hrl_controller": {"policy_path": args.policy},  # the controller's phi belongs to the skills the executor runs
     }
     nodes = SKILL_GRAPH if args.skills_only else GOAL_GRAPH
     if args.record:

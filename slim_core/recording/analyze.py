@@ -55,6 +55,8 @@ def arrays_from_bag(bag: BagReader) -> RunArrays:
     per step, so this pairs them exactly); ROS recordings stamp by arrival, and poses that
     arrived before the first safety verdict are left out.
     """
+    if bag.counts().get(T.PLANNER_STATUS):
+        return plan_arrays_from_bag(bag)
     bag.require([T.OBJECT_POSE, T.SAFETY])
     poses = bag.decoded(T.OBJECT_POSE)
     safety = bag.decoded(T.SAFETY)
@@ -82,6 +84,49 @@ def arrays_from_bag(bag: BagReader) -> RunArrays:
         if np.any(current < 0):
             raise BagError(f"{bag.mcap_path}: steps recorded before the first {T.GOAL} message")
         run.waypoints, run.waypoint_index = waypoints, goal_index[current]
+    return run
+
+
+def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
+    """The per-step arrays of one plan of a ROS run (default: the last that ran), from the bag alone.
+
+    A step is a /slim/planner_status message judged while the plan was active: its header stamp
+    is the stamp of the /slim/object_poses message the planner judged, and its values say which
+    point it pursued and which cube; the waypoints are the plan's /slim/plan message (the n-th
+    is plan n). So the arrays are exactly those the planner itself saw, and the metrics equal its
+    own numbers. Safety: the latest /slim/safety verdict received at or before that pose (the
+    monitor judges a state when it answers a command: steps before its first verdict of the
+    run take that first verdict).
+    A plan never spans a world reset (the planner ends it), so no path is joined across one.
+    """
+    bag.require([T.PLANNER_STATUS, T.PLAN, T.OBJECT_POSES, T.SAFETY])
+    steps = []  # (judged stamp, plan, pursued point, cube)
+    for _, msg in bag.decoded(T.PLANNER_STATUS):
+        values = {v.key: v.value for status in msg.status for v in status.values}
+        if values.get("pursued", "None") != "None":
+            steps.append((messages.stamp_to_ns(msg.header.stamp), int(values["plan"]), int(values["pursued"]), int(values["active_cube"])))
+    if not steps:
+        raise BagError(f"{bag.mcap_path}: {T.PLANNER_STATUS} shows no step of an active plan")
+    plan = steps[-1][1] if plan is None else plan
+    steps = [s for s in steps if s[1] == plan]
+    plans = bag.decoded(T.PLAN)
+    if not steps or plan > len(plans):
+        raise BagError(f"{bag.mcap_path}: plan {plan} has no recorded steps or no {T.PLAN} message")
+    waypoints = np.array([messages.point_to_array(p.pose.position) for p in plans[plan - 1][1].poses])
+    cubes = {messages.stamp_to_ns(msg.header.stamp): (received, msg) for received, msg in bag.decoded(T.OBJECT_POSES)}
+    missing = [stamp for stamp, *_ in steps if stamp not in cubes]
+    if missing:
+        raise BagError(f"{bag.mcap_path}: {len(missing)} judged steps have no {T.OBJECT_POSES} message with their stamp")
+    positions = np.array([messages.pose_to_array(cubes[stamp][1].poses[cube])[:3] for stamp, _, _, cube in steps])
+    safety = bag.decoded(T.SAFETY)
+    verdict = np.searchsorted(np.array([s for s, _ in safety], dtype=np.int64),
+                              np.array([cubes[stamp][0] for stamp, *_ in steps], dtype=np.int64), side="right") - 1
+    if not safety:
+        raise BagError(f"{bag.mcap_path}: no {T.SAFETY} message: the monitor judged no state")
+    flags = [messages.safety_from_diagnostics(safety[i][1]) for i in np.maximum(verdict, 0)]
+    constraints = {name: np.array([c[name] for _, c in flags], dtype=bool) for name in flags[0][1]}
+    run = RunArrays(positions, np.array([u for u, _ in flags], dtype=bool), constraints, n_skills=bag.counts().get(T.SKILL, 0))
+    run.waypoints, run.waypoint_index = waypoints, np.array([pursued for _, _, pursued, _ in steps])
     return run
 
 

@@ -231,6 +231,11 @@ class RerunLogger:
                                                               colors=[[255, 215, 0, 40]], fill_mode="solid"))
         self.event(f"trajectory of {len(points)} waypoints")
 
+    def world_reset(self, seed: int) -> None:
+        """The world was reset: the trajectories end here (no line joins two episodes)."""
+        self._flush_trajectories()
+        self.event(f"world reset (seed {seed})")
+
     def log_planner_state(self, state: str, text: str) -> None:
         self.rec.log("planner/state", rr.Scalars(float(PLANNER_STATES.index(state)) if state in PLANNER_STATES else np.nan))
         if state != self._planner_state:
@@ -302,9 +307,11 @@ def replay(bag: BagReader, rec: rr.RecordingStream, model: mujoco.MjModel | None
     if bag.counts().get(T.OBJECT_POSES):
         n_cubes = len(next(bag.messages([T.OBJECT_POSES])).decode().poses)
     logger = RerunLogger(rec, model or build_model(SceneSpec(n_cubes=n_cubes)))
+    # A ROS run's /slim/waypoints holds what users sent, rejected paths too; /slim/plan what ran.
+    handlers = {k: v for k, v in _HANDLERS.items() if not (k == T.WAYPOINTS and bag.counts().get(T.PLAN))}
     logged = 0
     for message in bag.messages():
-        handler = _HANDLERS.get(message.topic)
+        handler = handlers.get(message.topic)
         if handler is None:
             continue
         logger.set_time(message.stamp_ns)
@@ -332,7 +339,9 @@ _HANDLERS = {
     T.GOAL: lambda lg, m, _: lg.log_goal(messages.point_to_array(m.pose.position)),
     T.WAYPOINTS: lambda lg, m, _: lg.log_waypoints(np.array([messages.point_to_array(p.pose.position) for p in m.poses])),
     T.DIAGNOSTICS: lambda lg, m, _: _diagnostics(lg, m),
+    T.PLAN: lambda lg, m, _: lg.log_waypoints(np.array([messages.point_to_array(p.pose.position) for p in m.poses])),
     T.PLANNER_STATUS: lambda lg, m, _: _planner_status(lg, m),
+    T.RESET: lambda lg, m, _: lg.world_reset(int(m.data)),
 }
 
 

@@ -35,6 +35,7 @@ RESET = "/slim/reset"
 ARRANGEMENT = "/slim/arrangement"
 ACTIVE_CUBE = "/slim/active_cube"
 PLANNER_STATUS = "/slim/planner_status"
+PLAN = "/slim/plan"
 CONTROLLER_STATUS = "/slim/controller_status"
 
 WORLD_FRAME = "world"
@@ -111,6 +112,8 @@ RUNTIME_TOPICS: dict[str, Topic] = {
               "target arrangement, frame world: one slot per cube, bottom-up; the planner assigns the cubes"),
         Topic(ACTIVE_CUBE, "std_msgs/msg/Int64", _INPUT, "on change", "waypoint_planner / user",
               "index of the cube the skills act on (the observation's object)"),
+        Topic(PLAN, "nav_msgs/msg/Path", _STREAM, "once per plan", "waypoint_planner",
+              "the plan the planner accepted, point by point (for an arrangement: every cube's path, in order)"),
         Topic(PLANNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "waypoint_planner",
               "state (idle, active, reached, failed), current waypoint, points reached, missed points, max distance"),
         Topic(CONTROLLER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "hrl_controller",
@@ -121,8 +124,8 @@ MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in (*TOPICS.values(), 
 
 
 def topic(name: str) -> Topic:
-    """The table entry of ``name``; a clear error for an unknown topic."""
-    try:
-        return TOPICS[name]
-    except KeyError:
-        raise ValueError(f"unknown topic {name!r}; slim records {', '.join(TOPICS)}") from None
+    """The table entry of ``name`` (recorded by every run, or only by the live graph); a clear error for an unknown topic."""
+    found = TOPICS.get(name) or RUNTIME_TOPICS.get(name)
+    if found is None:
+        raise ValueError(f"unknown topic {name!r}; slim records {', '.join([*TOPICS, *RUNTIME_TOPICS])}")
+    return found

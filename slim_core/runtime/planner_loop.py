@@ -34,7 +34,7 @@ class PlannerLoop:
         self.plan_id = 0
         """counts the plans started, so a recording tells a preempted plan from the next."""
         self.pursued: int | None = None
-        """the point judged at the last step (None before the first step of a plan)."""
+        """the point judged at the last step (None when that step was not part of an active plan)."""
 
     # ------------------------------------------------------------------ plans
     def follow(self, points: np.ndarray) -> None:
@@ -65,6 +65,7 @@ class PlannerLoop:
     # ------------------------------------------------------------------ stepping
     def step(self, cube_positions: np.ndarray) -> None:
         """Judge one control step: every cube's position (C, 3) after it."""
+        self.pursued = None  # a step after the plan ended is judged by nobody
         if self.state != ACTIVE:
             return
         self.pursued = int(self.planner.goal_index[0])
@@ -75,6 +76,13 @@ class PlannerLoop:
             self.reason = f"missed points {missed}" if missed else "every point reached"
         else:
             self.active_cube = int(self.planner.active_object[0])
+
+    @property
+    def waypoints(self) -> np.ndarray:
+        """(P, 3) the current plan's points in order (empty without a plan)."""
+        if self.planner is None:
+            return np.zeros((0, 3))
+        return self.planner.waypoints[0, : int(self.planner.n_points[0])].copy()
 
     @property
     def goal(self) -> np.ndarray | None:

@@ -23,7 +23,7 @@ class Link:
 
 
 def _topic(name: str) -> Topic:
-    return rec.RUNTIME_TOPICS.get(name) or rec.topic(name)
+    return rec.topic(name)
 
 
 SIM, EXECUTOR, MONITOR, RECORDER = "panda_sim", "skill_executor", "safety_monitor", "recorder"
@@ -46,6 +46,7 @@ GRAPH: tuple[Link, ...] = (
     Link(_topic(rec.ARRANGEMENT), ("user",), (PLANNER, RECORDER)),
     Link(_topic(rec.GOAL), (PLANNER, "user"), (CONTROLLER, RECORDER)),
     Link(_topic(rec.ACTIVE_CUBE), (PLANNER, "user"), (SIM, RECORDER)),
+    Link(_topic(rec.PLAN), (PLANNER,), (RECORDER,)),
     Link(_topic(rec.PLANNER_STATUS), (PLANNER,), (CONTROLLER, RECORDER)),
     Link(_topic(rec.CONTROLLER_STATUS), (CONTROLLER,), (RECORDER,)),
 )

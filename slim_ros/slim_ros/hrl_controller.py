@@ -90,11 +90,11 @@ class HrlControllerNode(Node):
         if self.loop is None:
             self.reject(f"rejected goal: {self.unavailable}")
             return
-        pose = m.pose_to_array(msg.pose)
         try:
+            pose = m.pose_to_array(msg.pose)
             goal = validate_goal(pose[:3], pose[3:], frame_id=msg.header.frame_id, stamp_ns=stamp_ns(msg.header.stamp),
                                  now_ns=self.get_clock().now().nanoseconds, rules=self.rules)
-        except InvalidMessage as error:
+        except ValueError as error:  # InvalidMessage included
             self.reject(f"rejected goal: {error}")
             return
         self.loop.set_goal(goal)

@@ -3,8 +3,9 @@
 Subscribes to /slim/waypoints (nav_msgs/Path: the active cube's waypoints; a new Path preempts
 the running one, an empty Path cancels and holds the arm), /slim/arrangement (geometry_msgs/
 PoseArray: one slot per cube, bottom-up), every cube's pose after each control step and
-/slim/reset. Publishes /slim/goal and /slim/active_cube when they change, and its progress on
-/slim/planner_status after every control step, stamped with the cube poses it judged.
+/slim/reset. Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
+they change, and its progress on /slim/planner_status after every control step, stamped with
+the cube poses it judged.
 Rejected input goes to /diagnostics with the reason; a running plan is not disturbed by it.
 """
 
@@ -25,7 +26,7 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.goals import GoalRules, validate_arrangement, validate_path
 from slim_core.runtime.planner_loop import FAILED, PlannerLoop
-from slim_core.runtime.validation import InvalidMessage, StampPolicy
+from slim_core.runtime.validation import StampPolicy
 from slim_ros.plumbing import qos, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
@@ -52,6 +53,7 @@ class WaypointPlannerNode(Node):
         self.published_goal: tuple[int, tuple[float, ...]] | None = None
         self.published_cube: int | None = None
 
+        self.pub_plan = self.create_publisher(Path, rec.PLAN, qos(rec.PLAN))
         self.pub_goal = self.create_publisher(PoseStamped, rec.GOAL, qos(rec.GOAL))
         self.pub_cube = self.create_publisher(Int64, rec.ACTIVE_CUBE, qos(rec.ACTIVE_CUBE))
         self.pub_status = self.create_publisher(DiagnosticArray, rec.PLANNER_STATUS, qos(rec.PLANNER_STATUS))
@@ -64,18 +66,19 @@ class WaypointPlannerNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def on_waypoints(self, msg: Path) -> None:
-        poses = np.array([m.pose_to_array(p.pose) for p in msg.poses]).reshape(-1, 7)
         try:
+            poses = np.array([m.pose_to_array(p.pose) for p in msg.poses]).reshape(-1, 7)
             points, _ = validate_path(poses[:, :3], poses[:, 3:], [p.header.frame_id for p in msg.poses],
                                       frame_id=msg.header.frame_id, stamp_ns=stamp_ns(msg.header.stamp),
                                       now_ns=self.now_ns(), rules=self.rules)
-        except InvalidMessage as error:
+        except ValueError as error:  # InvalidMessage included
             self.reject(f"rejected path: {error}")
             return
         if not len(points):
             self.loop.cancel("cancelled by an empty path: holding the arm")
         else:
             self.loop.follow(points)
+            self.publish_plan()
         self.get_logger().info(self.loop.reason)
         self.publish_changes()
 
@@ -83,21 +86,23 @@ class WaypointPlannerNode(Node):
         if self.cubes is None:
             self.reject("rejected arrangement: no cube poses received yet")
             return
-        poses = np.array([m.pose_to_array(p) for p in msg.poses]).reshape(-1, 7)
         try:
+            poses = np.array([m.pose_to_array(p) for p in msg.poses]).reshape(-1, 7)
             slots = validate_arrangement(poses[:, :3], n_cubes=len(self.cubes), frame_id=msg.header.frame_id,
                                          stamp_ns=stamp_ns(msg.header.stamp), now_ns=self.now_ns(), rules=self.rules)
             self.loop.arrange(slots, self.cubes)
-        except (InvalidMessage, ValueError) as error:
+        except ValueError as error:  # InvalidMessage included; plan_arrangement's too
             self.reject(f"rejected arrangement: {error}")
             return
+        self.publish_plan()
         self.get_logger().info(self.loop.reason)
         self.publish_changes()
 
     def on_cube_poses(self, msg: PoseArray) -> None:
-        cubes = np.array([m.pose_to_array(p)[:3] for p in msg.poses]).reshape(-1, 3)
-        if not np.isfinite(cubes).all():
-            self.reject("dropped cube poses: not finite")
+        try:
+            cubes = np.array([m.pose_to_array(p)[:3] for p in msg.poses]).reshape(-1, 3)
+        except ValueError as error:
+            self.reject(f"dropped cube poses: {error}")
             return
         self.cubes = cubes
         state = self.loop.state
@@ -129,6 +134,10 @@ class WaypointPlannerNode(Node):
         if key != self.published_goal:
             self.published_goal = key
             self.pub_goal.publish(to_msg(PoseStamped, m.pose_stamped(self.now_ns(), goal, m.IDENTITY_QUAT)))
+
+    def publish_plan(self) -> None:
+        """The accepted plan's points, once per plan (the n-th message is plan n): what analysis and the view use."""
+        self.pub_plan.publish(to_msg(Path, m.path(self.now_ns(), self.loop.waypoints)))
 
     def publish_status(self, judged_stamp_ns: int) -> None:
         status = self.loop.status()
