@@ -26,9 +26,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     replay.add_argument("bag", metavar="RUN", type=Path, help="bag folder (metadata.yaml + .mcap), .mcap file, or a demo output folder")
     replay.add_argument("--rrd", type=Path, default=None, help="write the view to this .rrd file")
     replay.add_argument("--spawn", action="store_true", help="open a Rerun viewer")
-    replay.add_argument("--serve", action="store_true", help="serve the view over gRPC for a remote viewer")
+    replay.add_argument("--serve", action="store_true", help="serve the view over gRPC for a viewer to connect to")
+    replay.add_argument("--bind", default="127.0.0.1", metavar="IP",
+                        help="address --serve listens on (default 127.0.0.1: this machine only; 0.0.0.0: every network)")
     replay.add_argument("--allow-truncated", action="store_true", help="read the complete chunks of an interrupted recording")
     replay.set_defaults(run=run_replay)
+
+    bag = subparsers.add_parser("bag", help="bag maintenance")
+    bag_commands = bag.add_subparsers(dest="bag_command", metavar="COMMAND")
+    repair = bag_commands.add_parser("repair", help="rewrite an interrupted bag (summary, footer, metadata) so every reader opens it")
+    repair.add_argument("bag", metavar="BAG", type=Path, help="bag folder whose recording was killed")
+    repair.set_defaults(run=run_bag_repair)
+    bag.set_defaults(run=lambda args: (bag.print_help(), 2)[1])
 
     analyze = subparsers.add_parser("analyze", help="the paper's metrics from a recorded bag's topics alone")
     analyze.add_argument("bag", metavar="RUN", type=Path, help="bag folder, .mcap file, or a demo output folder")
@@ -75,14 +84,18 @@ def run_replay(args: argparse.Namespace) -> int:
     try:
         bag = BagReader(_bag_path(args.bag), allow_truncated=args.allow_truncated)
         bag.require(rerun_view.REQUIRED_TOPICS)  # before any .rrd is created
-        rec = rerun_view.open_recording(args.rrd, spawn=args.spawn, serve=args.serve)
+        rec = rerun_view.open_recording(args.rrd, spawn=args.spawn, serve=args.serve, bind=args.bind)
         logged = rerun_view.replay(bag, rec)
     except (ValueError, OSError) as error:  # BagError and SchemaError are ValueErrors, one line each
         return _fail("replay", error)
+    except (KeyError, IndexError, AttributeError, TypeError) as error:  # a message without the fields slim writes
+        return _fail("replay", ValueError(f"{args.bag}: unexpected message content ({type(error).__name__}: {error})"))
     note = " (interrupted recording: complete chunks only)" if bag.truncated else ""
     print(f"{logged} of {len(bag)} messages from {bag.mcap_path} logged{note}" + (f" -> {args.rrd}" if args.rrd else ""))
     if args.serve:  # the server lives as long as the recording stream
-        print("serving on rerun+http://127.0.0.1:9876/proxy (open it with: rerun rerun+http://HOST:9876/proxy); Ctrl-C stops")
+        host = "127.0.0.1" if args.bind in ("0.0.0.0", "::") else args.bind
+        print(f"serving on {args.bind}:9876 (open it with: rerun rerun+http://{host}:9876/proxy"
+              f"{', or this machine' + chr(39) + 's address' if host != args.bind else ''}); Ctrl-C stops")
         try:
             while True:
                 time.sleep(1.0)
@@ -105,6 +118,8 @@ def run_analyze(args: argparse.Namespace) -> int:
             plot_trajectories(bag_segments(bag), args.png, title=bag_title(bag))
     except (ValueError, OSError) as error:
         return _fail("analyze", error)
+    except (KeyError, IndexError, AttributeError, TypeError) as error:  # a message without the fields slim writes
+        return _fail("analyze", ValueError(f"{bag_path}: unexpected message content ({type(error).__name__}: {error})"))
     out = args.json or (bag_path if bag_path.is_dir() else bag_path.parent) / "analysis.json"
     try:
         out.write_text(json.dumps({"bag": str(bag.mcap_path), "truncated": bag.truncated, "metrics": result}, indent=2) + "\n")
@@ -112,4 +127,15 @@ def run_analyze(args: argparse.Namespace) -> int:
         return _fail("analyze", OSError(f"{out}: cannot write the metrics ({error.strerror})"))
     print(format_table(result))
     print(f"json: {out}" + (f"   png: {args.png}" if args.png else ""))
+    return 0
+
+
+def run_bag_repair(args: argparse.Namespace) -> int:
+    from slim_core.recording.bag import repair_bag
+
+    try:
+        repaired, kept = repair_bag(_bag_path(args.bag))
+    except (ValueError, OSError) as error:
+        return _fail("bag repair", error)
+    print(f"{kept} messages rewritten to {repaired} (the cut file is kept beside it, with .truncated appended)")
     return 0

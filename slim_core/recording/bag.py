@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import yaml
 from mcap.exceptions import EndOfFile
-from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 from slim_core.recording import cdr
 from slim_core.recording.mcap_file import MAGIC, McapFileWriter
@@ -35,6 +35,11 @@ from slim_core.recording.schemas import SchemaError, check_schema, schema_text
 from slim_core.recording.topics import MSGTYPES, TOPICS, Qos, topic
 
 ROSBAG2_VERSION = 9
+# Limits on what a bag may make the reader allocate: slim writes 1 MiB chunks; a chunk that
+# claims more than MAX_CHUNK_BYTES decompressed, or a bag beyond MAX_BAG_BYTES, is refused
+# before it is inflated (a 98 KB file could otherwise claim gigabytes).
+MAX_CHUNK_BYTES = 64 << 20
+MAX_BAG_BYTES = 4 << 30
 _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: 20x faster on metadata.yaml
 _INFINITE = (9223372036, 854775807)  # rosbag2's "unspecified" duration (sec, nsec)
 
@@ -260,8 +265,12 @@ class BagMessage:
     data: bytes
 
     def decode(self) -> Any:
-        """The message as a rosbags dataclass (ROS attribute names)."""
-        return _typestore().deserialize_cdr(self.data, self.msgtype)
+        """The message as a rosbags dataclass (ROS attribute names); BagError for bytes that are not one."""
+        try:
+            return _typestore().deserialize_cdr(self.data, self.msgtype)
+        except Exception as error:  # rosbags raises struct, index, unicode and its own errors
+            raise BagError(f"a message on {self.topic} at {self.stamp_ns} ns is not valid {self.msgtype} CDR "
+                           f"({type(error).__name__})") from None
 
 
 class BagReader:
@@ -291,11 +300,9 @@ class BagReader:
             raise BagError(f"{path}: no such bag folder or .mcap file")
         metadata = path / "metadata.yaml"
         if metadata.is_file():
-            try:
-                info = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]
-                files = info["relative_file_paths"]
-            except (yaml.YAMLError, KeyError, TypeError) as error:
-                raise BagError(f"{metadata}: not a rosbag2 metadata file ({type(error).__name__})") from None
+            files = BagReader._metadata(path)["relative_file_paths"]
+            if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+                raise BagError(f"{metadata}: relative_file_paths must be a list of file names, got {files!r:.80}")
             if len(files) != 1:
                 raise BagError(f"{metadata}: slim reads single-file bags, this one lists {len(files)} files")
             candidate = path / files[0]
@@ -308,12 +315,27 @@ class BagReader:
         return found[0]
 
     @staticmethod
+    def _metadata(path: Path) -> dict[str, Any]:
+        """The ``rosbag2_bagfile_information`` mapping of ``path``/metadata.yaml; BagError unless it is one."""
+        metadata = path / "metadata.yaml"
+        try:
+            info = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]
+            if not isinstance(info, dict):
+                raise TypeError("rosbag2_bagfile_information is not a mapping")
+            info["relative_file_paths"]
+        except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError) as error:
+            raise BagError(f"{metadata}: not a rosbag2 metadata file ({type(error).__name__}: {error})".splitlines()[0]) from None
+        return info
+
+    @staticmethod
     def _custom_data(path: Path) -> dict[str, str]:
         """metadata.yaml's ``custom_data`` (read after ``_find_mcap`` has checked the file), or {}."""
-        metadata = path / "metadata.yaml"
-        if not metadata.is_file():
+        if not (path / "metadata.yaml").is_file():
             return {}
-        return dict(yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"].get("custom_data") or {})
+        custom = BagReader._metadata(path).get("custom_data") or {}
+        if not isinstance(custom, dict):
+            raise BagError(f"{path / 'metadata.yaml'}: custom_data must be a mapping of strings, got {type(custom).__name__}")
+        return {str(k): str(v) for k, v in custom.items()}
 
     def _read(self, allow_truncated: bool) -> None:
         schemas: dict[int, Schema] = {}
@@ -325,15 +347,24 @@ class BagReader:
                 raise BagError(f"{where}: not an MCAP file (it does not start with the MCAP magic bytes)")
             stream.seek(0)
             try:
-                reader = StreamReader(stream, validate_crcs=True, record_size_limit=1 << 30)
-                for record in reader.records:
-                    if isinstance(record, Schema):
-                        schemas[record.id] = record
-                    elif isinstance(record, Channel):
-                        channels[record.id] = self._channel(record, schemas)
-                    elif isinstance(record, Message):
-                        name, msgtype = channels[record.channel_id]
-                        self._messages.append(BagMessage(name, record.log_time, msgtype, record.data))
+                reader = StreamReader(stream, emit_chunks=True, validate_crcs=True, record_size_limit=MAX_CHUNK_BYTES)
+                inflated = 0
+                for outer in reader.records:
+                    if isinstance(outer, Chunk):
+                        inflated += self._check_chunk(outer, inflated)
+                        records = breakup_chunk(outer, validate_crc=True)
+                    else:
+                        records = [outer]
+                    for record in records:
+                        if isinstance(record, Schema):
+                            schemas[record.id] = record
+                        elif isinstance(record, Channel):
+                            channels[record.id] = self._channel(record, schemas)
+                        elif isinstance(record, Message):
+                            if record.channel_id not in channels:
+                                raise BagError(f"{where}: a message on channel {record.channel_id}, which no channel record defines")
+                            name, msgtype = channels[record.channel_id]
+                            self._messages.append(BagMessage(name, record.log_time, msgtype, record.data))
             except BagError:
                 raise
             except Exception as error:  # mcap, zstd and struct each raise their own types
@@ -344,9 +375,21 @@ class BagReader:
                 if not allow_truncated:
                     raise BagError(
                         f"{where}: truncated after {len(self._messages)} messages (recording interrupted?); "
-                        "pass --allow-truncated to read its complete chunks"
+                        f"`slim bag repair {self.path}` rewrites it whole, or pass --allow-truncated to read its complete chunks"
                     ) from None
                 self.truncated = True
+
+    def _check_chunk(self, chunk: Chunk, inflated: int) -> int:
+        """The decompressed size of ``chunk`` once it is known to be within the limits."""
+        if chunk.compression not in ("", "zstd"):
+            raise BagError(f"{self.mcap_path}: chunk compression {chunk.compression!r} is not supported (slim writes zstd)")
+        if chunk.uncompressed_size > MAX_CHUNK_BYTES:
+            raise BagError(f"{self.mcap_path}: a chunk claims {chunk.uncompressed_size} bytes decompressed "
+                           f"(limit {MAX_CHUNK_BYTES >> 20} MiB): corrupt or hostile file")
+        if inflated + chunk.uncompressed_size > MAX_BAG_BYTES:
+            raise BagError(f"{self.mcap_path}: more than {MAX_BAG_BYTES >> 30} GiB of messages decompressed: "
+                           "too large to read at once")
+        return chunk.uncompressed_size
 
     def _sort(self) -> None:
         # Batched writers group a chunk's messages by topic; stable order by time restores the
@@ -357,10 +400,12 @@ class BagReader:
         schema = schemas.get(record.schema_id)
         if schema is None or record.message_encoding != "cdr":
             raise BagError(f"{self.mcap_path}: topic {record.topic} is not cdr with a ros2msg schema")
+        if record.topic in TOPICS and schema.name != TOPICS[record.topic].msgtype:
+            raise BagError(f"{self.mcap_path}: topic {record.topic} has type {schema.name}, slim expects {TOPICS[record.topic].msgtype}")
         if schema.name in MSGTYPES:
             try:
                 check_schema(schema.data.decode(), schema.name)
-            except SchemaError as error:
+            except (SchemaError, UnicodeDecodeError) as error:
                 raise BagError(f"{self.mcap_path}: topic {record.topic}: {error}") from None
         self.topics[record.topic] = schema.name
         return record.topic, schema.name
@@ -392,3 +437,39 @@ class BagReader:
     def decoded(self, name: str) -> list[tuple[int, Any]]:
         """(stamp_ns, decoded message) of every message on ``name``."""
         return [(m.stamp_ns, m.decode()) for m in self.messages([name])]
+
+
+def repair_bag(path: str | Path) -> tuple[Path, int]:
+    """Rewrite an interrupted bag so that every reader opens it (like ``ros2 bag reindex``).
+
+    The complete chunks of the bag folder ``path`` are written again, with the MCAP summary,
+    footer and a metadata.yaml counting them; the cut file is kept beside it as
+    ``<name>.truncated``. Returns (the new .mcap, messages kept); BagError if the bag is complete.
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise BagError(f"{path}: slim bag repair takes a bag folder (metadata.yaml + .mcap)")
+    reader = BagReader(path, allow_truncated=True)
+    if not reader.truncated:
+        raise BagError(f"{reader.mcap_path}: complete (summary and footer present): nothing to repair")
+    custom = {k: v for k, v in reader.custom_data.items() if k not in ("writer", "complete")}
+    scratch = path.parent / f".{path.name}.repair"
+    if scratch.exists():
+        raise BagError(f"{scratch}: left from an earlier repair; remove it first")
+    try:
+        with BagWriter(scratch / path.name, custom_data={**custom, "repaired_from": reader.mcap_path.name}) as writer:
+            for name, msgtype in reader.topics.items():
+                writer.add_topic(name, msgtype)
+            for message in reader.messages():
+                writer.write_raw(message.topic, message.msgtype, message.data, message.stamp_ns)
+        kept = reader.mcap_path.with_name(reader.mcap_path.name + ".truncated")
+        reader.mcap_path.replace(kept)
+        repaired = path / writer.mcap_path.name
+        writer.mcap_path.replace(repaired)
+        (scratch / path.name / "metadata.yaml").replace(path / "metadata.yaml")
+    finally:
+        for leftover in sorted(scratch.rglob("*"), reverse=True):
+            leftover.rmdir() if leftover.is_dir() else leftover.unlink()
+        if scratch.exists():
+            scratch.rmdir()
+    return repaired, len(reader)

@@ -196,7 +196,10 @@ def array_fields(msg: Any) -> dict[str, np.ndarray]:
 def pose_to_array(pose_msg: Any) -> np.ndarray:
     """(7,) position + (w, x, y, z) quaternion of a geometry_msgs/Pose."""
     p, q = pose_msg.position, pose_msg.orientation
-    return np.array([p.x, p.y, p.z, q.w, q.x, q.y, q.z])
+    pose = np.array([p.x, p.y, p.z, q.w, q.x, q.y, q.z])
+    if not np.all(np.isfinite(pose)):
+        raise ValueError(f"pose contains NaN or Inf: {pose.tolist()}")
+    return pose
 
 
 def point_to_array(point_msg: Any) -> np.ndarray:
@@ -208,6 +211,8 @@ def safety_from_diagnostics(msg: Any) -> tuple[bool, dict[str, bool]]:
     for status in msg.status:
         if status.name == SAFETY_STATUS_NAME:
             flags = {pair.key: pair.value == "true" for pair in status.values}
+            if UNSAFE_KEY not in flags:
+                raise ValueError(f"the {SAFETY_STATUS_NAME!r} status has no {UNSAFE_KEY!r} key (keys: {', '.join(flags) or 'none'})")
             unsafe = flags.pop(UNSAFE_KEY)
             return unsafe, flags
     raise ValueError(f"no {SAFETY_STATUS_NAME!r} status in the DiagnosticArray")

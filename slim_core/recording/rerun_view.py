@@ -67,8 +67,10 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-def open_recording(rrd: str | Path | None = None, *, spawn: bool = False, serve: bool = False) -> rr.RecordingStream:
-    """A recording stream that writes ``rrd`` and/or streams to a spawned or served viewer."""
+def open_recording(rrd: str | Path | None = None, *, spawn: bool = False, serve: bool = False,
+                   bind: str = "127.0.0.1") -> rr.RecordingStream:
+    """A recording stream that writes ``rrd`` and/or streams to a spawned or served viewer
+    (served on ``bind``: this machine only unless told otherwise)."""
     rec = rr.RecordingStream(APP_ID)
     sinks: list = []
     if rrd is not None:
@@ -83,7 +85,7 @@ def open_recording(rrd: str | Path | None = None, *, spawn: bool = False, serve:
             raise ValueError(f"cannot start a Rerun viewer: {str(error).strip().splitlines()[0]}") from None
         sinks.append(rr.GrpcSink())
     if serve:
-        sinks.append(rr.GrpcServerSink())
+        sinks.append(rr.GrpcServerSink(bind_ip=bind))
     rec.set_sinks(*sinks, default_blueprint=blueprint())
     return rec
 
