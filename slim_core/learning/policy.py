@@ -48,7 +48,7 @@ def _plain_copy(layer: torch.nn.Module) -> torch.nn.Module:
     """A spectrally normalized Linear as a plain Linear with its current normalized weight."""
     if not isinstance(layer, torch.nn.Linear):
         return layer
-    plain = torch.nn.Linear(layer.in_features, layer.out_features)
+    plain = torch.nn.utils.skip_init(torch.nn.Linear, layer.in_features, layer.out_features)  # no RNG draw
     plain.weight.copy_(layer.weight)
     plain.bias.copy_(layer.bias)
     return plain
