@@ -126,3 +126,4 @@ def test_replay_serve_listens_on_this_machine_only_unless_told():
         assert listening(9876) == {"127.0.0.1"}  # was 0.0.0.0: every network
     finally:
         rerun_view.finish_recording(rec)
+

@@ -71,6 +71,9 @@ def run_demo(args: argparse.Namespace) -> int:
                                  seed=args.seed, spawn=args.spawn, video=args.video))
     except (ValueError, OSError) as error:
         return _fail("demo", error)
+    except KeyboardInterrupt:  # the bag is closed on the way out: what was recorded stays readable
+        print(f"\nslim demo: interrupted; what was recorded is in {out / 'bag'}", file=sys.stderr)
+        return 130
     print_summary(result)
     return 0
 

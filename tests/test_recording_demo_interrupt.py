@@ -1,0 +1,28 @@
+"""`slim demo` on Ctrl-C: one line, exit code 130, and a bag that is closed, not cut.
+
+Its own module with no heavy imports: the child inherits the signal state of the pytest
+process, which MuJoCo and Rerun imported there would change."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+
+
+def test_demo_ctrl_c_prints_one_line_and_exits_130(tmp_path):
+    out = tmp_path / "demo"
+    demo = subprocess.Popen([sys.executable, "-m", "slim_core.cli", "demo", "--out", str(out), "--skills", "50"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "bag").is_dir() and time.monotonic() < deadline:  # recording has begun
+        time.sleep(0.1)
+    time.sleep(0.5)
+    demo.send_signal(signal.SIGINT)
+    _, err = demo.communicate(timeout=120)
+    assert demo.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "slim demo: interrupted; what was recorded is in" in err.strip().splitlines()[-1]
+    from slim_core.recording.bag import BagReader
+
+    assert not BagReader(out / "bag").truncated  # closed on the way out: readable as it is
