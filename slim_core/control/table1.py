@@ -89,6 +89,11 @@ class Row:
     cube_of_slot: list[np.ndarray] = field(default_factory=list)  # arrangements: per run (C,)
 
     @property
+    def display_name(self) -> str:
+        """'1 straight' for a trajectory row, 'Line' for an arrangement."""
+        return f"{self.label} {self.name}" if self.kind == "trajectory" else self.label
+
+    @property
     def summary(self) -> dict[str, float]:
         return {"name": self.name, "kind": self.kind, **metrics.table_row(self.runs)}
 
@@ -181,8 +186,7 @@ def table1_markdown(rows: list[Row], title: str = "") -> str:
         ours = (f"{s['overall_success']:.0f}", f"{s['max_distance_m_mean']:.3f} +- {s['max_distance_m_std']:.3f}", f"{s['points_success_mean']:.2f} +- {s['points_success_std']:.2f}", f"{s['safety_rate']:.2f}")
         theirs = (f"{paper[0]}", f"{paper[1]} +- {paper[2]}", f"{paper[3]} +- {paper[4]}", f"{paper[5]}") if paper else ("-",) * 4
         cells = [f"{a} ({b})" for a, b in zip(ours, theirs)]
-        name = f"{row.label} {row.name}" if row.kind == "trajectory" else row.label
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        lines.append(f"| {row.display_name} | " + " | ".join(cells) + " |")
     lines.append("")
     lines.append("Ours first, the paper's in parentheses. Points success: of 5 points (rows 1-6) or of 3 cubes (Line, Pyramid).")
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -40,7 +40,7 @@ def plot_row(row: Row, path: Path, success_distance: float = 0.05, title: str = 
     axes[0].legend(loc="best", fontsize=7)
     s = row.summary
     fig.suptitle(
-        f"{title + ': ' if title else ''}{row.label} {row.name}, {s['runs']} runs: overall success {s['overall_success']:.0f} %, "
+        f"{title + ': ' if title else ''}{row.display_name}, {s['runs']} runs: overall success {s['overall_success']:.0f} %, "
         f"points {s['points_success_mean']:.2f} +- {s['points_success_std']:.2f}, max distance {s['max_distance_m_mean']:.3f} m, safety {s['safety_rate']:.2f} %",
         fontsize=10,
     )
