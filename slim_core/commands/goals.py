@@ -67,7 +67,11 @@ def run_eval_trajectories(args: argparse.Namespace) -> int:
         print(f"slim eval trajectories: {error}", file=sys.stderr)
         return 2
     began = time.perf_counter()
-    rows = evaluate_table1(policy, selector, config, progress=not args.no_progress)
+    try:
+        rows = evaluate_table1(policy, selector, config, progress=not args.no_progress)
+    except ValueError as error:  # e.g. a start state from which a trajectory point is out of reach
+        print(f"slim eval trajectories: {error}", file=sys.stderr)
+        return 1
     wall_s = time.perf_counter() - began
     args.out.mkdir(parents=True, exist_ok=True)
     title = f"{args.controller} over {policy.description}"
