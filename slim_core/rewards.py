@@ -11,7 +11,12 @@ reach          1 / (||ee_pos - object_pos||^2 + eps) of s_{t+1}             Eq. 
 discovery      (phi(s_{t+1}) - phi(s_t))^T z_t                              Eq. 5 (LSD)
 safety         -I_train(s_{t+1})                                            Eq. 6
 diayn          log q(z | s_{t+1}) - log p(z)                                DIAYN
+task           (d_t - d_{t+1}) / scale + bonus [d_{t+1} < threshold]        downstream
 =============  ==========================================================  ==========
+
+``task`` is the downstream tasks' reward (position or orientation matching, one high-level
+step of K skill steps): dense progress toward the goal in units of the success threshold, plus
+a bonus when the goal is reached (which ends the episode).
 
 What counts as unsafe where: the paper's indicator I(s) is the five constraints of
 ``slim_core.safety`` (joint position, joint velocity, self-collision, end-effector velocity,
@@ -28,7 +33,7 @@ import numpy as np
 
 from slim_core.layout import OBS
 
-REWARD_TERMS = ("reach", "discovery", "safety", "diayn")
+REWARD_TERMS = ("reach", "discovery", "safety", "diayn", "task")
 
 REACH_EPS = 0.01
 """the paper's epsilon of Eq. 4 (the default; learners may set their own)."""
@@ -63,12 +68,18 @@ def diayn_reward(log_q, log_p):
     return log_q - log_p
 
 
+def task_reward(distance_before, distance_after, reached, threshold: float, bonus: float):
+    """Downstream reward: progress (d_before - d_after) / threshold, plus ``bonus`` where reached."""
+    return (distance_before - distance_after) / threshold + bonus * reached
+
+
 def terminal_value(term: str, gamma: float) -> float:
     """The value, in the term's own units, of the state after a termination (cube off the table).
 
     safety: -1 every step from then on, -1 / (1 - gamma); the others: the cube lies still and
-    the episode is over, 0. So a critic never sees a termination as an escape: the safety return
-    of knocking the cube off is the worst it can be, and reach/discovery lose their future.
+    the episode is over, 0 (task: a reached goal was paid by its bonus). So a critic never sees a
+    termination as an escape: the safety return of knocking the cube off is the worst it can be,
+    and reach/discovery lose their future.
     """
     if term not in REWARD_TERMS:
         raise ValueError(f"unknown reward term {term!r}; terms are {', '.join(REWARD_TERMS)}")

@@ -83,7 +83,7 @@ def test_checkpoint_round_trips_exactly_and_resume_continues_the_run(tmp_path):
     # Networks, optimizers, normalizers, RNGs, counters: all equal. Only the episodes restart
     # (MuJoCo states are not checkpointed), so every env's skill segment starts again at step 0.
     _assert_same_state(resumed.state_dict(), saved, skip=("/schedule/steps_in_segment",))
-    assert not resumed.schedule.steps_in_segment.any()
+    assert not resumed.collector.schedule.steps_in_segment.any()
     # Two resumes of one checkpoint continue identically (the resume is reproducible).
     stats_a = resumed.train_iteration()
     again = Trainer.resume(tmp_path, threads=1, world_config=SHORT_EPISODES)  # restores the global torch RNG too

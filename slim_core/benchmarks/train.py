@@ -45,7 +45,7 @@ def run(config_name: str = "slim", rounds: int = 5, threads: int = 0) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(config, tmp, seed=0, threads=threads)
         world, algorithm = trainer.world, trainer.algorithm
-        z = torch.from_numpy(trainer.schedule.skills).float()
+        z = torch.from_numpy(trainer.collector.schedule.skills).float()
 
         def train_round() -> tuple[float, float, float]:
             start = time.perf_counter()

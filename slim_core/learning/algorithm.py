@@ -36,8 +36,8 @@ class MultiCriticPPO:
         self.config = config
         skill_input = torch.as_tensor(OBS.indices(list(config.skill_input)))
         self.obs_norm = RunningNorm(OBS_DIM)
-        self.actor = Actor(config.actor_hidden, config.init_log_std)
-        self.critics = nn.ModuleDict({spec.name: Critic(config.critic_hidden) for spec in config.critics})
+        self.actor = Actor(config.actor_hidden, config.init_log_std, config.condition_dim, config.gripper_action)
+        self.critics = nn.ModuleDict({spec.name: Critic(config.critic_hidden, config.condition_dim) for spec in config.critics})
         terms = config.reward_terms
         self.phi = StatePhi(skill_input, config.phi_hidden) if "discovery" in terms else None
         self.discriminator = VmfDiscriminator(skill_input, config.phi_hidden) if "diayn" in terms else None
@@ -56,9 +56,13 @@ class MultiCriticPPO:
 
     @torch.no_grad()
     def act(self, obs: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample a ~ pi(.|s, z). Returns (world action (N, 7), arm sample (N, 6), close (N,), log prob (N,))."""
+        """Sample a ~ pi(.|s, c). Returns (world action (N, 7), arm sample (N, 6), close (N,), log prob (N,));
+        without a gripper action the "world action" is the raw 6-D sample (HRL: normalized into z by the task)."""
         arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs), z)
-        arm, close = arm_dist.sample(), gripper_dist.sample()
+        arm = arm_dist.sample()
+        if gripper_dist is None:
+            return arm, arm, torch.zeros(arm.shape[:-1]), Actor.log_prob(arm_dist, None, arm, None)
+        close = gripper_dist.sample()
         return Actor.to_world(arm, close), arm, close, Actor.log_prob(arm_dist, gripper_dist, arm, close)
 
     # --- one iteration ----------------------------------------------------------------------------
@@ -104,6 +108,8 @@ class MultiCriticPPO:
                 terms[term] = reach_reward(rollout.next_obs, self.config.reach_eps)
             elif term == "safety":
                 terms[term] = safety_reward(rollout.training_unsafe)
+            elif term == "task":
+                terms[term] = rollout.task_reward
             elif term == "discovery":
                 terms[term] = discovery_reward(self.phi, rollout.obs, rollout.next_obs, rollout.skills)
             elif term == "diayn":

@@ -18,7 +18,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
-from slim_core.layout import OBS
+from slim_core.layout import OBS, SKILL_DIM
 from slim_core.rewards import REACH_EPS, REWARD_TERMS
 
 
@@ -68,6 +68,24 @@ class TrainConfig:
     skill_segment_steps: int = 100
     """skill composition: a new skill every this many steps (2 skills per 200-step episode)"""
 
+    # --- what the policy is conditioned on and what it outputs ---
+    condition_dim: int = SKILL_DIM
+    """size of the conditioning input: the skill z (6) for skill learning, the goal for a downstream task"""
+    gripper_action: bool = True
+    """the action has a Bernoulli gripper part (low level); False: a 6-D Gaussian only (the HRL policy's skill)"""
+
+    # --- downstream tasks (HRL and PPO from scratch; empty task = skill discovery) ---
+    task: str = ""
+    """'position' or 'orientation' matching; '' for skill discovery"""
+    skills_path: str = ""
+    """HRL: the frozen skill policy file the high-level policy drives ('' = PPO from scratch)"""
+    steps_per_selection: int = 25
+    """HRL: low-level steps each chosen skill runs (K)"""
+    episode_steps: int = 200
+    """downstream episode length in low-level steps (HRL: episode_steps / K high-level steps)"""
+    success_bonus: float = 10.0
+    """task reward bonus when the goal is reached (the episode then ends)"""
+
     # --- rewards ---
     reach_eps: float = REACH_EPS
     """epsilon of Eq. 4: caps r_reach at 1 / eps; smaller values reward enclosing the cube more sharply"""
@@ -113,6 +131,14 @@ class TrainConfig:
             raise ValueError("one skill reward per configuration: discovery (LSD) or diayn")
         if self.safety_lagrangian and "safety" not in self.critic_names:
             raise ValueError("safety_lagrangian needs a critic named 'safety'")
+        if self.task not in ("", "position", "orientation"):
+            raise ValueError(f"task must be '', 'position' or 'orientation', got {self.task!r}")
+        if ("task" in self.reward_terms) != bool(self.task):
+            raise ValueError("a downstream task needs the 'task' reward term and vice versa")
+        if self.reward_terms != ("task",) and (self.condition_dim != SKILL_DIM or not self.gripper_action) and not self.task:
+            raise ValueError("skill discovery conditions on z (condition_dim 6) and has a gripper action")
+        if self.steps_per_selection < 1 or self.episode_steps < 1 or self.condition_dim < 1:
+            raise ValueError("steps_per_selection, episode_steps and condition_dim must be >= 1")
         if self.reach_eps <= 0:
             raise ValueError("reach_eps must be positive")
         batch = self.n_envs * self.rollout_steps

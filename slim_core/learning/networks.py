@@ -17,7 +17,7 @@ from torch.nn.utils import parametrize
 from slim_core.layout import ACTION, OBS_DIM
 from slim_core.learning.skills import SKILL_DIM
 
-ARM_DIM = ACTION["arm_rot"].stop - ACTION["arm_pos"].start  # 6
+from slim_core.layout import ARM_DIM  # noqa: E402 - defined once, in the layout
 
 
 class SpectralNormalization(nn.Module):
@@ -76,29 +76,34 @@ class RunningNorm(nn.Module):
 
 
 class Actor(nn.Module):
-    """pi(a | s, z): Gaussian arm (6) + Bernoulli gripper (1). Input: normalized s and z."""
+    """pi(a | s, c): Gaussian arm (6) + Bernoulli gripper (1). Input: normalized s and the
+    conditioning vector c: the skill z for skill learning, the goal for a downstream task.
+    Without ``gripper`` the action is the 6-D Gaussian alone (the HRL policy's skill output)."""
 
-    def __init__(self, hidden: tuple[int, ...], init_log_std: float) -> None:
+    def __init__(self, hidden: tuple[int, ...], init_log_std: float, condition_dim: int = SKILL_DIM, gripper: bool = True) -> None:
         super().__init__()
-        self.body = mlp([OBS_DIM + SKILL_DIM, *hidden, ARM_DIM + 1])
+        self.gripper = gripper
+        self.body = mlp([OBS_DIM + condition_dim, *hidden, ARM_DIM + int(gripper)])
         self.log_std = nn.Parameter(torch.full((ARM_DIM,), float(init_log_std)))
         with torch.no_grad():  # small initial outputs: the first policy moves gently around zero
             self.body[-1].weight.mul_(0.01)
             self.body[-1].bias.zero_()
 
-    def distribution(self, obs_n: torch.Tensor, z: torch.Tensor) -> tuple[torch.distributions.Normal, torch.distributions.Bernoulli]:
+    def distribution(self, obs_n: torch.Tensor, z: torch.Tensor) -> tuple[torch.distributions.Normal, torch.distributions.Bernoulli | None]:
         out = self.body(torch.cat([obs_n, z], dim=-1))
         arm = torch.distributions.Normal(out[..., :ARM_DIM], self.log_std.exp().expand_as(out[..., :ARM_DIM]))
-        gripper = torch.distributions.Bernoulli(logits=out[..., ARM_DIM])
+        gripper = torch.distributions.Bernoulli(logits=out[..., ARM_DIM]) if self.gripper else None
         return arm, gripper
 
     @staticmethod
-    def log_prob(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli, arm_action: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
-        return arm.log_prob(arm_action).sum(-1) + gripper.log_prob(close)
+    def log_prob(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli | None, arm_action: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
+        log_prob = arm.log_prob(arm_action).sum(-1)
+        return log_prob if gripper is None else log_prob + gripper.log_prob(close)
 
     @staticmethod
-    def entropy(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli) -> torch.Tensor:
-        return arm.entropy().sum(-1) + gripper.entropy()
+    def entropy(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli | None) -> torch.Tensor:
+        entropy = arm.entropy().sum(-1)
+        return entropy if gripper is None else entropy + gripper.entropy()
 
     @staticmethod
     def to_world(arm_action: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
@@ -107,7 +112,7 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """V_i(s, z) for one reward, at that reward's own scale.
+    """V_i(s, c) for one reward, at that reward's own scale (c: the skill z or the goal).
 
     The network predicts the return standardized by this critic's own running return statistics
     (``return_norm``), and ``value`` maps it back: targets of very different scales (reach returns
@@ -115,9 +120,9 @@ class Critic(nn.Module):
     network scale while each critic still regresses its own reward's returns.
     """
 
-    def __init__(self, hidden: tuple[int, ...]) -> None:
+    def __init__(self, hidden: tuple[int, ...], condition_dim: int = SKILL_DIM) -> None:
         super().__init__()
-        self.body = mlp([OBS_DIM + SKILL_DIM, *hidden, 1])
+        self.body = mlp([OBS_DIM + condition_dim, *hidden, 1])
         self.return_norm = RunningNorm(1, clip=math.inf)
 
     def normalized_value(self, obs_n: torch.Tensor, z: torch.Tensor) -> torch.Tensor:

@@ -106,7 +106,7 @@ class SkillPolicy:
         try:
             state = state.get("policy", state)
             config = TrainConfig.from_json(state["config"])
-            actor = Actor(_check_layers("actor_hidden", config.actor_hidden), config.init_log_std)
+            actor = Actor(_check_layers("actor_hidden", config.actor_hidden), config.init_log_std, config.condition_dim, config.gripper_action)
             actor.load_state_dict(state["actor"])
             obs_norm = RunningNorm(OBS_DIM)
             obs_norm.load_state_dict(state["obs_norm"])
@@ -146,8 +146,11 @@ class SkillPolicy:
         """Actions (N, 7) for observations (N, 42) and skills (N, 6). Deterministic: the Gaussian
         mean (clipped) and the more likely gripper command; otherwise a sample."""
         obs, z = np.asarray(obs), np.asarray(z)
-        if obs.ndim != 2 or obs.shape[1] != OBS_DIM or z.shape != (obs.shape[0], SKILL_DIM):
-            raise ValueError(f"expected obs (N, {OBS_DIM}) and z (N, {SKILL_DIM}), got {obs.shape} and {z.shape}")
+        width = self.config.condition_dim  # the skill z (6), or a downstream goal for PPO from scratch
+        if obs.ndim != 2 or obs.shape[1] != OBS_DIM or z.shape != (obs.shape[0], width):
+            raise ValueError(f"expected obs (N, {OBS_DIM}) and z (N, {width}), got {obs.shape} and {z.shape}")
+        if not self.config.gripper_action:
+            raise ValueError(f"{self.description} chooses skills, it does not act on the arm (see slim_core.control.hrl)")
         obs_t = torch.as_tensor(obs, dtype=torch.float32)
         z_t = torch.as_tensor(z, dtype=torch.float32)
         arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs_t), z_t)

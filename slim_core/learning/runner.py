@@ -54,51 +54,31 @@ def _progress_bar(budget: Budget, env_steps: int, name: str, disable: bool) -> t
                 bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} s [{elapsed}<{remaining}{postfix}]")
 
 
-class Trainer:
-    """One training run of ``config`` on ``PandaWorld``, writing into ``out_dir``."""
+class SkillCollector:
+    """Algorithm 1, lines 2-3: sampled skill sequences (composition) rolled out in ``PandaWorld``.
 
-    def __init__(
-        self,
-        config: TrainConfig,
-        out_dir: str | Path,
-        seed: int = 0,
-        threads: int = 2,
-        world_config: WorldConfig | None = None,
-        checkpoint_every: int = 50,
-    ) -> None:
-        torch.manual_seed(seed)
-        self.threads = threads
+    The trainer's collection for skill discovery; ``slim_core.control.hrl.GoalCollector`` is the
+    downstream tasks' one. Both fill a ``Rollout`` and keep their own episode state.
+    """
+
+    def __init__(self, config: TrainConfig, seed: int, threads: int, world_config: WorldConfig | None, rng: np.random.Generator) -> None:
         self.config = config
-        self.seed = seed
-        self.out_dir = Path(out_dir)
-        self.checkpoint_every = checkpoint_every
         self.world = PandaWorld(world_config or WorldConfig(), n_envs=config.n_envs, seed=seed, n_threads=threads)
-        self.algorithm = MultiCriticPPO(config)
-        self.rng = np.random.default_rng(seed)
-        self.schedule = SkillSchedule(config.n_envs, config.skill_segment_steps, self.rng, config.skill_kappa)
-        self.rollout = Rollout.empty(config.rollout_steps, config.n_envs)
-        self.iteration = 0
-        self.env_steps = 0
-        self.wall_seconds = 0.0  # training time summed over every session of this run
+        self.schedule = SkillSchedule(config.n_envs, config.skill_segment_steps, rng, config.skill_kappa)
         self.obs = torch.from_numpy(self.world.reset(seed)).float()
         self.episode_reach = np.zeros(config.n_envs)  # running sums of the current episodes
-        self.logger: RunLogger | None = None
 
-    # --- collection -------------------------------------------------------------------------------
-
-    def collect(self) -> dict[str, float]:
-        """Fill the rollout with T steps of every env (Algorithm 1, lines 2-3)."""
+    def collect(self, algorithm: MultiCriticPPO, rollout: Rollout) -> dict[str, float]:
         finished_reach: list[np.ndarray] = []
-        torch.set_num_threads(1)
-        for t in range(self.rollout.steps):
+        for t in range(rollout.steps):
             z = torch.from_numpy(self.schedule.skills).float()
-            action, arm, close, log_prob = self.algorithm.act(self.obs, z)
+            action, arm, close, log_prob = algorithm.act(self.obs, z)
             result = self.world.step(action.double().numpy())
             done = result.terminated | result.truncated
             self.schedule.advance(done)
             # The skill paired with s_{t+1} for bootstrapping: the next one if the episode goes on.
             next_z = torch.where(torch.from_numpy(done)[:, None], z, torch.from_numpy(self.schedule.skills).float())
-            self.rollout.insert(
+            rollout.insert(
                 t,
                 obs=self.obs,
                 skills=z,
@@ -120,8 +100,56 @@ class Trainer:
         stats = {"charts/episodes": float(sum(len(f) for f in finished_reach))}
         if finished_reach:
             stats["charts/episode_reach_return"] = float(np.concatenate(finished_reach).mean())
-        stats["charts/terminated_rate"] = float(self.rollout.terminated.sum() / max(1.0, float(self.rollout.dones.sum())))
+        stats["charts/terminated_rate"] = float(rollout.terminated.sum() / max(1.0, float(rollout.dones.sum())))
         return stats
+
+    def state_dict(self) -> dict:
+        return {"schedule": self.schedule.state_dict()}
+
+    def load_state_dict(self, state: dict, restart_seed: int) -> None:
+        """Restore the skill schedule; every episode restarts from a reset reseeded by ``restart_seed``."""
+        self.schedule.load_state_dict(state["schedule"])
+        self.obs = torch.from_numpy(self.world.reset(seed=restart_seed)).float()
+        self.schedule.steps_in_segment[:] = 0
+        self.episode_reach[:] = 0.0
+
+
+class Trainer:
+    def __init__(
+        self,
+        config: TrainConfig,
+        out_dir: str | Path,
+        seed: int = 0,
+        threads: int = 2,
+        world_config: WorldConfig | None = None,
+        checkpoint_every: int = 50,
+        collector: type = SkillCollector,
+    ) -> None:
+        torch.manual_seed(seed)
+        self.threads = threads
+        self.config = config
+        self.seed = seed
+        self.out_dir = Path(out_dir)
+        self.checkpoint_every = checkpoint_every
+        self.algorithm = MultiCriticPPO(config)
+        self.rng = np.random.default_rng(seed)
+        self.collector = collector(config, seed, threads, world_config, self.rng)
+        self.rollout = Rollout.empty(config.rollout_steps, config.n_envs, config.condition_dim)
+        self.iteration = 0
+        self.env_steps = 0
+        self.wall_seconds = 0.0  # training time summed over every session of this run
+        self.logger: RunLogger | None = None
+
+    @property
+    def world(self) -> PandaWorld:
+        return self.collector.world
+
+    # --- collection -------------------------------------------------------------------------------
+
+    def collect(self) -> dict[str, float]:
+        """Fill the rollout with T steps of every env (acting on one torch thread: see the module docstring)."""
+        torch.set_num_threads(1)
+        return self.collector.collect(self.algorithm, self.rollout)
 
     def train_iteration(self) -> dict[str, float]:
         start = time.perf_counter()
@@ -193,7 +221,7 @@ class Trainer:
             "env_steps": self.env_steps,
             "wall_seconds": self.wall_seconds,
             "learner": self.algorithm.state_dict(),
-            "schedule": self.schedule.state_dict(),
+            **self.collector.state_dict(),
             "numpy_rng": self.rng.bit_generator.state,
             "torch_rng": torch.get_rng_state(),
             "policy": self.policy().state_dict(),
@@ -210,17 +238,16 @@ class Trainer:
         self.env_steps = int(state["env_steps"])
         self.wall_seconds = float(state["wall_seconds"])
         self.algorithm.load_state_dict(state["learner"])
-        self.schedule.load_state_dict(state["schedule"])
         self.rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
         # Episodes restart (see the module docstring), reseeded so a resume is reproducible.
-        self.obs = torch.from_numpy(self.world.reset(seed=self.seed * 1_000_003 + self.iteration)).float()
-        self.schedule.steps_in_segment[:] = 0
-        self.episode_reach[:] = 0.0
+        self.collector.load_state_dict(state, restart_seed=self.seed * 1_000_003 + self.iteration)
 
     @classmethod
-    def resume(cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig | None = None, checkpoint_every: int = 50) -> "Trainer":
+    def resume(
+        cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig | None = None, checkpoint_every: int = 50, collector: type = SkillCollector
+    ) -> "Trainer":
         state = load_checkpoint(Path(run_dir) / "checkpoint.pt")
-        trainer = cls(TrainConfig.from_json(state["config"]), run_dir, int(state["seed"]), threads, world_config, checkpoint_every)
+        trainer = cls(TrainConfig.from_json(state["config"]), run_dir, int(state["seed"]), threads, world_config, checkpoint_every, collector)
         trainer.load_state_dict(state)
         return trainer

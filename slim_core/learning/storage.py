@@ -21,7 +21,7 @@ class Rollout:
     """
 
     obs: torch.Tensor  # (T, N, 42) raw observations s_t
-    skills: torch.Tensor  # (T, N, 6) z_t
+    skills: torch.Tensor  # (T, N, C) the conditioning c_t: skill z_t (C = 6), or the goal of a downstream task
     next_obs: torch.Tensor  # (T, N, 42) s_{t+1}
     next_skills: torch.Tensor  # (T, N, 6)
     arm_actions: torch.Tensor  # (T, N, 6) unclipped Gaussian samples
@@ -29,13 +29,14 @@ class Rollout:
     log_probs: torch.Tensor  # (T, N) log pi(a_t | s_t, z_t) at collection time
     unsafe: torch.Tensor  # (T, N) the paper's I(s_{t+1}) (five constraints) as 0/1
     object_off_table: torch.Tensor  # (T, N) 0/1: a cube left the table in this transition
+    task_reward: torch.Tensor  # (T, N) downstream tasks' reward (slim_core.rewards.task_reward); 0 in skill discovery
     terminated: torch.Tensor  # (T, N) 0/1: the episode really ended (no bootstrap)
     truncated: torch.Tensor  # (T, N) 0/1: cut by the time limit (bootstrap from V(s_{t+1}))
 
     @classmethod
-    def empty(cls, steps: int, n_envs: int) -> "Rollout":
+    def empty(cls, steps: int, n_envs: int, condition_dim: int = SKILL_DIM) -> "Rollout":
         shapes = {
-            "obs": (OBS_DIM,), "next_obs": (OBS_DIM,), "skills": (SKILL_DIM,), "next_skills": (SKILL_DIM,),
+            "obs": (OBS_DIM,), "next_obs": (OBS_DIM,), "skills": (condition_dim,), "next_skills": (condition_dim,),
             "arm_actions": (ARM_DIM,),
         }
         return cls(**{f.name: torch.zeros((steps, n_envs, *shapes.get(f.name, ()))) for f in fields(cls)})
