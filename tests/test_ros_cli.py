@@ -94,3 +94,32 @@ def test_ctrl_c_exits_0_without_a_crash_report(ros_run):
     rest = proc.stderr.read()
     assert "exited" not in rest and "Traceback" not in rest, rest[-2000:]
     assert [node for node, pid in pids.items() if _alive(pid)] == []
+
+
+def test_slim_ros_follow_prints_the_runs_metrics_and_slim_analyze_of_its_bag_agrees(tmp_path):
+    import torch
+
+    from slim_core.layout import OBS
+    from slim_core.learning.networks import StatePhi
+    from slim_core.learning.policy import SkillPolicy
+
+    base = SkillPolicy.untrained(seed=0)  # with a phi, so the zero-shot controller runs
+    torch.manual_seed(0)
+    phi = StatePhi(torch.as_tensor(OBS.indices(list(base.config.skill_input))), base.config.phi_hidden)
+    SkillPolicy(base.actor, base.obs_norm, base.config, "untrained, with phi", phi).save(tmp_path / "policy.pt")
+    bag = tmp_path / "bag"
+    result = subprocess.run(
+        [sys.executable, "-m", "slim_core.cli", "ros", "follow", "straight", "--json", "--policy", str(tmp_path / "policy.pt"),
+         "--steps-per-point", "4", "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    followed = json.loads(result.stdout.strip().splitlines()[-1])
+    assert followed["trajectory"] == "straight" and 0 <= followed["trajectory/points_success"] <= 5
+    assert followed["steps"] >= 5  # every point pursued at least one step (at most 4 each)
+    out = tmp_path / "analysis.json"
+    analyzed = subprocess.run([sys.executable, "-m", "slim_core.cli", "analyze", str(bag), "--json", str(out)],
+                              capture_output=True, text=True, timeout=120)
+    assert analyzed.returncode == 0, analyzed.stderr[-2000:]
+    offline = json.loads(out.read_text())["metrics"]
+    assert {k: offline[k] for k in offline if k.startswith("trajectory/")} == {k: v for k, v in followed.items() if k.startswith("trajectory/")}

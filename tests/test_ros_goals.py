@@ -143,7 +143,7 @@ def test_a_waypoint_times_out_and_an_empty_path_cancels_and_stops_the_skill(grap
     assert planner(graph)["missed_points"] == "[0]"
     graph.pub[rec.WAYPOINTS].publish(path_msg([[0.7, -0.2, 0.025]] * 3))
     graph.spin_until(lambda: planner(graph)["plan"] == "4", 5, "plan 4")
-    graph.spin_until(lambda: graph.nodes["hrl_controller"].loop.state == "active", 5, "the controller on plan 4")
+    graph.spin_until(lambda: graph.nodes["hrl_controller"].loop.skill is not None, 5, "the controller's skill on plan 4")
     graph.skills.clear()
     graph.pub[rec.WAYPOINTS].publish(path_msg(np.zeros((0, 3))))
     graph.spin_until(lambda: planner(graph)["state"] == "idle", 5, "the cancel")

@@ -196,3 +196,12 @@ def test_rerun_view_draws_waypoints_with_reach_spheres_cancel_stop_and_the_plann
     finish_recording(rec)
     entities = set(rr.chunk.RrdReader(rrd).store().schema().entity_paths())
     assert {"/world/waypoints/reach", "/world/waypoints/points", "/planner/state", "/events"} <= entities
+
+
+def test_the_simulator_starts_where_a_plain_world_of_the_same_seed_starts():
+    from slim_core.runtime.sim_loop import SimLoop
+    from slim_core.world import PandaWorld, WorldConfig
+
+    plain = PandaWorld(WorldConfig(), n_envs=1, seed=3)
+    loop = SimLoop(PandaWorld(WorldConfig(), n_envs=1, seed=3))
+    np.testing.assert_array_equal(OBS.get(loop.obs, "object_pos"), plain.object_poses()[0, 0, :3])

@@ -55,6 +55,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     send_parser.add_argument("values", nargs="*", help="the command's values (see above)")
     _add_netns(send_parser)
     send_parser.set_defaults(run=send)
+    follow_parser = commands.add_parser("follow", help="start the graph, follow one Table I trajectory, print its metrics from the bag")
+    follow_parser.add_argument("name", help="trajectory name or its Table I row (1-6)")
+    follow_parser.add_argument("--json", action="store_true", help="print the metrics as one JSON line last")
+    follow_parser.add_argument("--real-time", action="store_true", help="step at 20 Hz wall time (default: lockstep, as fast as the graph answers)")
+    follow_parser.add_argument("--seed", type=int, default=0, help="world seed: the cube's start (default 0)")
+    follow_parser.add_argument("--policy", default="", help="skill policy file (default: policies/slim/policy.pt; needs phi)")
+    follow_parser.add_argument("--steps-per-point", type=int, default=100, help="control steps per waypoint before it is missed (default 100)")
+    follow_parser.add_argument("--steps-per-selection", type=int, default=25, help="K: control steps per skill choice (default 25)")
+    follow_parser.add_argument("--record", metavar="DIR", help="bag folder (default runs/ros_follow_<name>_<time>)")
+    follow_parser.add_argument("--log-dir", default="runs/ros_logs", help="one log file per node (default runs/ros_logs)")
+    follow_parser.add_argument("--timeout", type=float, default=900.0, help="wall seconds to wait for the planner (default 900)")
+    follow_parser.set_defaults(run=follow)
     parser.set_defaults(run=lambda args: (parser.print_help(), 2)[1])
 
 
@@ -128,6 +140,92 @@ def send(args: argparse.Namespace) -> int:
         return 2
     reexec_confined(namespace=args.netns or None)
     os.execve(sys.executable, [sys.executable, "-m", "slim_ros.sender", args.command, *args.values], node_environment())
+
+
+CONTROL_HZ = 20.0  # the params file's control rate: turns --steps-per-point into the planner's seconds
+
+
+def follow(args: argparse.Namespace) -> int:
+    import json
+    import subprocess
+    import time
+    from datetime import datetime
+    from pathlib import Path
+
+    from slim_core.runtime.graph import GOAL_GRAPH, Graph, node_environment
+    from slim_core.runtime.netns import reexec_confined
+    from slim_core.runtime.sending import trajectory_spec
+
+    try:
+        name = trajectory_spec(args.name)
+        if not isinstance(name, str):
+            raise ValueError(f"{args.name!r} is not one of the six trajectories")
+        if args.steps_per_point < 1 or args.steps_per_selection < 1 or args.timeout <= 0:
+            raise ValueError("--steps-per-point and --steps-per-selection must be >= 1, --timeout > 0")
+    except ValueError as error:
+        print(f"slim ros follow: {error}", file=sys.stderr)
+        return 2
+    bag = Path(args.record or f"runs/ros_follow_{name}_{datetime.now():%Y%m%d_%H%M%S}")
+    if bag.exists():
+        print(f"slim ros follow: {bag} already exists; choose a new bag folder", file=sys.stderr)
+        return 2
+    reexec_confined()  # a private namespace: a `slim ros run` elsewhere is not disturbed
+
+    policy = {"policy_path": args.policy}
+    overrides = {
+        "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 2**31 - 1},
+        "skill_executor": policy,
+        "hrl_controller": {**policy, "steps_per_selection": args.steps_per_selection},
+        "waypoint_planner": {"waypoint_timeout_s": args.steps_per_point / CONTROL_HZ},
+        "recorder": {"output_dir": str(bag)},
+    }
+    graph = Graph(Path(args.log_dir), overrides=overrides)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        graph.start(GOAL_GRAPH + ("recorder",))
+        graph.wait_ready()
+        if "unavailable" in graph.log("hrl_controller"):
+            raise RuntimeError(graph.log("hrl_controller").split("ready: ")[-1].strip())
+        sent = subprocess.run([sys.executable, "-m", "slim_ros.sender", "waypoints", name], env=node_environment(),
+                              capture_output=True, text=True, timeout=60)
+        if sent.returncode != 0:
+            raise RuntimeError(sent.stderr.strip())
+        print(f"following {name} ({sent.stdout.strip()}); waiting for the planner ...", file=sys.stderr, flush=True)
+        taken_by = time.monotonic() + 30.0
+        while "following" not in graph.log("waypoint_planner"):
+            if time.monotonic() > taken_by:
+                raise RuntimeError("the planner did not take the path within 30 s (see its log)")
+            time.sleep(0.05)
+        deadline = time.monotonic() + args.timeout
+        while not any(f"plan 1 {end}" in graph.log("waypoint_planner") for end in ("reached", "failed")):
+            dead = [n for n, p in graph.processes.items() if p.poll() is not None]
+            if dead:
+                raise RuntimeError(f"{dead[0]} exited:\n{graph.log(dead[0])[-2000:]}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the planner did not finish within {args.timeout:g} s")
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        graph.stop()
+        print(f"slim ros follow: interrupted; the bag so far is in {bag}", file=sys.stderr)
+        return 130
+    except (RuntimeError, FileNotFoundError, subprocess.TimeoutExpired) as error:
+        graph.stop()
+        print(f"slim ros follow: {error}", file=sys.stderr)
+        return 1
+    graph.stop()
+    from slim_core.recording.analyze import format_table, plan_arrays_from_bag, run_metrics
+    from slim_core.recording.bag import BagError, BagReader
+
+    try:
+        result = {"trajectory": name, "seed": args.seed, "bag": str(bag),
+                  **run_metrics(plan_arrays_from_bag(BagReader(bag), plan=1))}
+    except BagError as error:
+        print(f"slim ros follow: {error}", file=sys.stderr)
+        return 1
+    print(format_table({k: v for k, v in result.items() if isinstance(v, (int, float))}), file=sys.stderr)
+    if args.json:
+        print(json.dumps(result))
+    return 0
 
 
 def _interrupt(signum: int, frame: object) -> None:

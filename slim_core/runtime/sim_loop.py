@@ -115,7 +115,8 @@ class SimLoop:
         if world.n_envs != 1:
             raise ValueError(f"the simulator node drives one world, got n_envs={world.n_envs}")
         self.world = world
-        self.obs = world.reset()[0]
+        # The world as built is its first episode: the seed's first start, as plain-Python runs see it.
+        self.obs = world.observe()[0]
         self.stats = LoopStats()
         self._pending: np.ndarray | None = None
         self._close_gripper = False

@@ -76,8 +76,14 @@ class HrlControllerNode(Node):
         self.create_subscription(PoseStamped, rec.GOAL, self.on_goal, qos(rec.GOAL))
         self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
         self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
-        self.get_logger().info(f"hrl_controller ready: {controller}, task {task}, K = {steps}"
-                               + (f" ({self.unavailable})" if self.unavailable else ""))
+        self.description = f"{controller}, task {task}, K = {steps}" + (f" ({self.unavailable})" if self.unavailable else "")
+        self._ready_timer = self.create_timer(0.02, self._report_ready)
+
+    def _report_ready(self) -> None:
+        """Say "ready" once the executor hears /slim/skill: a skill published before that would be lost."""
+        if self.pub_skill.get_subscription_count() > 0:
+            self._ready_timer.cancel()
+            self.get_logger().info(f"hrl_controller ready: {self.description}")
 
     def _load_policy(self, path: str) -> SkillPolicy:
         resolved = Path(path) if path else default_policy_path()

@@ -22,6 +22,7 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.netns import require_confinement
 from slim_core.runtime.sending import outgoing
+from slim_core.runtime.topics import LINKS
 from slim_ros.plumbing import qos, to_msg
 
 WAIT_S = 10.0
@@ -51,7 +52,15 @@ def send(command: str, values: list[str]) -> str:
                                      qos(rec.OBJECT_POSE))
             _spin_until(node, lambda: cube, f"cube pose on {rec.OBJECT_POSE}")
         publisher = node.create_publisher(_message_class(out.msgtype), out.topic, qos(out.topic))
-        _spin_until(node, lambda: publisher.get_subscription_count() > 0, f"subscriber on {out.topic}")
+        # The node the message is for must be there, and every subscriber the graph shows matched,
+        # or a recorder matched first would make it look delivered.
+        consumer = LINKS[out.topic].subscribers[0]
+
+        def matched() -> bool:
+            listed = node.get_subscriptions_info_by_topic(out.topic)
+            return any(info.node_name == consumer for info in listed) and publisher.get_subscription_count() >= len(listed)
+
+        _spin_until(node, matched, f"{consumer} subscribed to {out.topic}")
         message = out.build(node.get_clock().now().nanoseconds, cube[-1] if cube else None)
         publisher.publish(to_msg(_message_class(out.msgtype), message))
         publisher.wait_for_all_acked(Duration(seconds=WAIT_S))

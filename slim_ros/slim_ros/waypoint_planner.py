@@ -62,7 +62,14 @@ class WaypointPlannerNode(Node):
         self.create_subscription(PoseArray, rec.ARRANGEMENT, self.on_arrangement, qos(rec.ARRANGEMENT))
         self.create_subscription(PoseArray, rec.OBJECT_POSES, self.on_cube_poses, qos(rec.OBJECT_POSES))
         self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
-        self.get_logger().info(f"waypoint_planner ready: {timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}")
+        self.description = f"{timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}"
+        self._ready_timer = self.create_timer(0.02, self._report_ready)
+
+    def _report_ready(self) -> None:
+        """Say "ready" once the controller hears /slim/goal: a goal published before that would be lost."""
+        if self.pub_goal.get_subscription_count() > 0:
+            self._ready_timer.cancel()
+            self.get_logger().info(f"waypoint_planner ready: {self.description}")
 
     # ------------------------------------------------------------------ callbacks
     def on_waypoints(self, msg: Path) -> None:
