@@ -88,5 +88,12 @@ OBS_DIM = OBS.dim  # 42
 
 ACTION = VectorLayout((("arm_pos", 3), ("arm_rot", 3), ("gripper", 1)))
 ACTION_DIM = ACTION.dim  # 7
+ARM = slice(ACTION["arm_pos"].start, ACTION["arm_rot"].stop)
+"""The arm part of an action: the normalized delta pose (the axes of an arm command)."""
+ARM_DIM = ARM.stop - ARM.start  # 6
+GRIPPER = ACTION["gripper"].start
+"""Index of the gripper command in an action (> 0 closes)."""
+SKILL_DIM = 6
+"""Dimension of a skill vector z (the paper's 6-D skill space)."""
 
-assert OBS_DIM == 42 and ACTION_DIM == 7
+assert OBS_DIM == 42 and ACTION_DIM == 7 and ARM_DIM == 6 and GRIPPER == 6

@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from slim_core.layout import OBS
-from slim_core.world.model import JOINT_LOWER, JOINT_UPPER, JOINT_VEL_MAX, ROBOT_BODIES
+from slim_core.world.model import ARM_JOINTS, FINGER_JOINTS, JOINT_LOWER, JOINT_UPPER, JOINT_VEL_MAX, ROBOT_BODIES
 
 CONSTRAINTS = ("joint_position", "joint_velocity", "self_collision", "ee_velocity", "workspace")
 
@@ -118,12 +118,41 @@ class SelfCollisionChecker:
         self._data = mujoco.MjData(model)
         robot = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, b) for b in ROBOT_BODIES}
         self._robot_geom = np.array([model.geom_bodyid[g] in robot for g in range(model.ngeom)])
-        self._arm_qpos = np.array(
-            [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"panda_joint{i}")] for i in range(1, 8)]
-        )
-        self._finger_qpos = np.array(
-            [model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"panda_finger_joint{i}")] for i in (1, 2)]
-        )
+        qpos_of = lambda names: np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in names])  # noqa: E731
+        self._arm_qpos, self._finger_qpos = qpos_of(ARM_JOINTS), qpos_of(FINGER_JOINTS)
+
+    def pairs(self) -> np.ndarray:
+        """(P, 2) robot geom pairs MuJoCo collides: other bodies, not parent and child, not
+        excluded, compatible contype/conaffinity (the pairs the world's contact sensor counts)."""
+        m = self._model
+        excluded = {int(sig) for sig in m.exclude_signature}
+        geoms = np.flatnonzero(self._robot_geom)
+        found = []
+        for a in geoms:
+            for b in geoms[geoms > a]:
+                ba, bb = int(m.geom_bodyid[a]), int(m.geom_bodyid[b])
+                lo, hi = min(ba, bb), max(ba, bb)
+                if ba == bb or m.body_parentid[ba] == bb or m.body_parentid[bb] == ba or ((lo << 16) + hi) in excluded:
+                    continue
+                if (m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a]):
+                    found.append((a, b))
+        return np.array(found, dtype=np.int64).reshape(-1, 2)
+
+    def clearance(self, joint_pos: np.ndarray, up_to: float) -> np.ndarray:
+        """joint_pos: (N, 8) -> (N,) smallest distance between robot geoms that may collide (m),
+        capped at ``up_to`` (farther is not measured)."""
+        if not hasattr(self, "_pairs"):
+            self._pairs = self.pairs()
+        joint_pos = np.atleast_2d(joint_pos)
+        result = np.full(len(joint_pos), float(up_to))
+        m, d = self._model, self._data
+        for i, row in enumerate(joint_pos):
+            d.qpos[self._arm_qpos] = row[:7]
+            d.qpos[self._finger_qpos] = row[7] / 2
+            mujoco.mj_kinematics(m, d)
+            for a, b in self._pairs:
+                result[i] = min(result[i], mujoco.mj_geomDistance(m, d, int(a), int(b), up_to, None))
+        return result
 
     def __call__(self, joint_pos: np.ndarray) -> np.ndarray:
         """joint_pos: (N, 8) arm angles + gripper opening -> (N,) bool."""

@@ -78,13 +78,14 @@ def test_unknown_message_type_is_named() -> None:
 
 
 def test_arm_command_is_the_joy_the_runtime_sends() -> None:
-    # axes = the arm delta clipped to [-1, 1] as float32; buttons = [1] because the gripper entry 0.2 > 0
+    # axes = the arm delta as requested, as float32 (the world clips, once, where it enters);
+    # buttons = [1] because the gripper entry 0.2 > 0
     joy = messages.arm_command(7, np.array([0.5, -2.0, 0.1, 0.0, 0.25, 1.5, 0.2]))
-    assert joy["axes"].dtype == np.float32 and joy["axes"].tolist() == [0.5, -1.0, np.float32(0.1), 0.0, 0.25, 1.0]
+    assert joy["axes"].dtype == np.float32 and joy["axes"].tolist() == [0.5, -2.0, np.float32(0.1), 0.0, 0.25, 1.5]
     assert joy["buttons"] == [1] and joy["header"] == {"stamp": {"sec": 0, "nanosec": 7}, "frame_id": "world"}
     assert messages.arm_command(7, np.zeros(7))["buttons"] == [0]  # gripper 0 is not > 0: open
     # and back: gripper bit 0 -> -1 (open)
-    np.testing.assert_array_equal(messages.command_action(np.array([0.5] * 6), False), [0.5] * 6 + [-1.0])
+    np.testing.assert_array_equal(messages.command_to_action(np.array([0.5] * 6), False), [0.5] * 6 + [-1.0])
 
 
 def write_sample_bag(path: Path, steps: int = 50) -> None:
@@ -283,7 +284,7 @@ def test_batch_encoders_equal_dict_encoders_row_for_row(frame: str) -> None:
     joints, rates = rng.normal(size=(n, 9)), rng.normal(size=(n, 9))
     obs = rng.normal(size=(n, 42))
     actions = rng.uniform(-1.5, 1.5, size=(n, 7))
-    arm, close = messages.action_command(actions)
+    arm, close = messages.action_to_command(actions)
     status = messages.safety_status((("joint_position", True), ("workspace", False)), True)
     batches = {
         "geometry_msgs/msg/PoseStamped": (cdr.batch_pose_stamped(stamps, positions, quats, frame),
@@ -329,7 +330,7 @@ def test_world_recorder_bag_holds_exactly_what_listeners_saw(tmp_path: Path) -> 
         assert message.data == cdr.encode(T.TOPICS[name].msgtype, data), name
     # Each recorded Joy stands for the action the world applied (these are in [-1, 1] already).
     joys = [m.decode() for m in recorded if m.topic == T.ARM_COMMAND]
-    applied = np.array([messages.command_action(np.asarray(j.axes, dtype=np.float64), bool(j.buttons[0])) for j in joys])
+    applied = np.array([messages.command_to_action(np.asarray(j.axes, dtype=np.float64), bool(j.buttons[0])) for j in joys])
     np.testing.assert_allclose(applied[:, :6], np.array(actions)[:, :6], atol=1e-7)  # float32 axes
     np.testing.assert_array_equal(applied[:, 6], np.sign(np.array(actions)[:, 6]))
 

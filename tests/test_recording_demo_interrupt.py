@@ -1,7 +1,6 @@
 """`slim demo` on Ctrl-C: one line, exit code 130, and a bag that is closed, not cut.
 
-Its own module with no heavy imports: the child inherits the signal state of the pytest
-process, which MuJoCo and Rerun imported there would change."""
+Its own module, with no heavy imports in the pytest process that starts the child."""
 
 from __future__ import annotations
 
@@ -13,8 +12,11 @@ import time
 
 def test_demo_ctrl_c_prints_one_line_and_exits_130(tmp_path):
     out = tmp_path / "demo"
+    # A terminal's Ctrl-C: SIGINT handled as by default (a shell that runs the suite may ignore it,
+    # and children inherit that).
     demo = subprocess.Popen([sys.executable, "-m", "slim_core.cli", "demo", "--out", str(out), "--skills", "50"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while not (out / "bag").is_dir() and time.monotonic() < deadline:  # recording has begun
         time.sleep(0.1)

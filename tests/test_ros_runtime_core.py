@@ -7,7 +7,7 @@ import pytest
 
 from slim_core.layout import ACTION, OBS
 from slim_core.recording import topics as rec
-from slim_core.recording.messages import action_command
+from slim_core.recording.messages import action_to_command
 from slim_core.runtime import netns
 from slim_core.runtime.graph import node_command, ros_value
 from slim_core.runtime.monitor import FORWARD, REPLACE, CommandWatchdog, SafetyMonitor, hold_action
@@ -36,7 +36,7 @@ def test_valid_command_becomes_the_world_action():
     action = command(axes=(0.5, -1.0, 0.0, 0.0, 0.25, 1.0), buttons=(1,))
     np.testing.assert_array_equal(action, [0.5, -1.0, 0.0, 0.0, 0.25, 1.0, 1.0])  # gripper bit 1 -> +1 (close)
     assert command(buttons=(0,))[ACTION["gripper"]][0] == -1.0
-    arm, close = action_command(action)
+    arm, close = action_to_command(action)
     assert close and np.array_equal(arm, action[:6])
 
 
@@ -62,8 +62,9 @@ def test_bad_commands_are_rejected_with_the_reason(kwargs, reason):
 
 
 def test_float32_rounding_of_one_is_accepted():
-    # 1.0 computed in float64, sent as float32 and read back: within the tolerance, clipped to 1.
-    assert command(axes=(np.float32(1.0000001), 0, 0, 0, 0, 0))[0] == 1.0
+    # 1.0 computed in float64, sent as float32 and read back: within the tolerance, accepted as it
+    # is (the world clips, once, where the action enters it).
+    assert command(axes=(np.float32(1.0000001), 0, 0, 0, 0, 0))[0] == pytest.approx(1.0, abs=1e-6)
 
 
 def test_skill_is_normalized_and_degenerate_skills_rejected():

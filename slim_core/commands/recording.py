@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -72,6 +73,7 @@ def run_demo(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as error:
         return _fail("demo", error)
     except KeyboardInterrupt:  # the bag is closed on the way out: what was recorded stays readable
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not turn the exit into a traceback
         print(f"\nslim demo: interrupted; what was recorded is in {out / 'bag'}", file=sys.stderr)
         return 130
     print_summary(result)

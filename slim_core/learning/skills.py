@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from scipy import stats
 
-SKILL_DIM = 6
+from slim_core.layout import SKILL_DIM  # noqa: F401 - defined once, in the layout
 
 
 def _unit_mean(mean: np.ndarray | None, dim: int) -> np.ndarray:

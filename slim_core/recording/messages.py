@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from slim_core.layout import ACTION, OBS
+from slim_core.layout import ACTION, ARM, GRIPPER, OBS
 from slim_core.recording.topics import WORLD_FRAME
 
 Msg = dict[str, Any]
@@ -108,26 +108,27 @@ def observation(obs: np.ndarray) -> Msg:
 
 # The arm command is a sensor_msgs/Joy (it needs a header: stamp and frame) in every bag and
 # on the live graph: axes = the normalized arm delta (ACTION arm_pos, arm_rot), buttons = [gripper].
-ARM_DIM = ACTION["arm_pos"].stop - ACTION["arm_pos"].start + ACTION["arm_rot"].stop - ACTION["arm_rot"].start  # 6
 
 
-def action_command(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(..., 7) actions -> (..., 6) arm axes clipped to [-1, 1] and (...,) gripper bits (> 0 closes)."""
+def action_to_command(action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., 7) actions -> (..., 6) arm axes as requested and (...,) gripper bits (> 0 closes).
+
+    Not clipped: the world clips once, where the action enters it (``PandaWorld.step``)."""
     action = np.asarray(action, dtype=np.float64)
-    return np.clip(action[..., :ARM_DIM], -1.0, 1.0), action[..., ACTION["gripper"].start] > 0.0
+    return action[..., ARM], action[..., GRIPPER] > 0.0
 
 
-def command_action(arm: np.ndarray, close_gripper: bool) -> np.ndarray:
+def command_to_action(arm: np.ndarray, close_gripper: bool) -> np.ndarray:
     """(6,) arm delta + gripper bit -> the (7,) world action (gripper +1 closes, -1 opens)."""
     action = np.empty(ACTION.dim)
-    action[:ARM_DIM] = arm
-    action[ACTION["gripper"]] = 1.0 if close_gripper else -1.0
+    action[ARM] = arm
+    action[GRIPPER] = 1.0 if close_gripper else -1.0
     return action
 
 
 def arm_command(stamp_ns: int, action: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
     """sensor_msgs/Joy arm command of a (7,) action: axes = arm delta (6, float32), buttons = [gripper]."""
-    arm, close = action_command(action)
+    arm, close = action_to_command(action)
     return {"header": header(stamp_ns, frame_id), "axes": arm.astype(np.float32), "buttons": [int(close)]}
 
 

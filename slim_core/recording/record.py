@@ -160,7 +160,7 @@ class WorldRecorder:
         array_type = T.TOPICS[T.OBSERVATION].msgtype
         bag.write_batch(T.OBSERVATION, array_type, stamps,
                         cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs))
-        arm, close = messages.action_command(np.stack([s.action for s in steps]))
+        arm, close = messages.action_to_command(np.stack([s.action for s in steps]))
         bag.write_batch(T.ARM_COMMAND, T.TOPICS[T.ARM_COMMAND].msgtype, stamps,
                         cdr.batch_joy(stamps, arm, close[:, None], frame))
         # Rewards and safety: one batch per distinct field table / safety status.

@@ -32,9 +32,8 @@ class SkillExecutor:
         return self.skill
 
     def act(self, values) -> np.ndarray | None:
-        """(42,) observation -> (7,) action in [-1, 1], or None while no skill is selected."""
+        """(42,) observation -> (7,) action (the policy's: in [-1, 1]), or None while no skill is selected."""
         obs = validate_observation(values)
         if self.skill is None:
             return None
-        action = self.policy.act(obs[None], self.skill[None], deterministic=self.deterministic)[0]
-        return np.clip(action, -1.0, 1.0)
+        return self.policy.act(obs[None], self.skill[None], deterministic=self.deterministic)[0]  # the world clips

@@ -2,11 +2,14 @@
 
 The monitor predicts with a twin of the world (``BrakingPredictor``): a ``PandaWorld`` set
 to the observed state, joint and tool velocities included, plays the command for one
-control step and then holds, step after step, until the arm has braked. A command is
-safe when no state of that whole trajectory fires the training indicator I(s)
-(``slim_core.safety``) with tightened thresholds (``MonitorConfig``): the margins absorb
-what the observation does not carry (the finger servo's set point, the solver's warm start)
-and the last creep after the arm counts as braked.
+control step and then holds, step after step (at least ``min_brake_steps``), until the arm
+has braked. A command is safe when no state of that whole trajectory fires the training
+indicator I(s) (``slim_core.safety``) with tightened thresholds (``MonitorConfig``: the
+margins absorb what the observation does not carry, the finger servo's set point and the
+solver's warm start), and when what a held arm still does afterwards stays clear too: its
+remaining velocity carried on for ``settle_s``, and the null-space posture term's drift
+toward the ready pose with the tool held (``PostureDrift``), checked for joint limits and
+self-collision.
 
 Why this holds: a forwarded command was judged together with the holds that follow it, so
 from the state it leads to, a hold is known to be safe. When the next command is unsafe,
@@ -27,14 +30,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+import mujoco
 import numpy as np
 
-from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
+from slim_core.layout import ACTION_DIM, ARM, GRIPPER, OBS, OBS_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, SelfCollisionChecker
+from slim_core.world import model as panda
 from slim_core.world.world import PandaWorld, WorldConfig
 
 FORWARD, CLAMP, REPLACE = "forward", "clamp", "replace"
-POSITION_CONSTRAINTS = ("joint_position", "workspace")
+# Constraints with a depth (how far a state is inside the tightened limit): outside one
+# already, a trajectory counts as safe for it when it goes no deeper.
+POSITION_CONSTRAINTS = ("joint_position", "workspace", "self_collision")
 # Growth of a violation depth below this is rounding, not motion (m or rad).
 _DEPTH_TOLERANCE = 1e-6
 # An observed tool pose this far from the forward kinematics of the observed joints (m, or
@@ -44,8 +51,8 @@ _POSE_TOLERANCE = 1e-3
 
 def hold_action(close_gripper: bool) -> np.ndarray:
     """(7,) action that keeps the tool where it is; the gripper keeps its last state."""
-    action = np.zeros(ACTION.dim)
-    action[ACTION["gripper"]] = 1.0 if close_gripper else -1.0
+    action = np.zeros(ACTION_DIM)
+    action[GRIPPER] = 1.0 if close_gripper else -1.0
     return action
 
 
@@ -59,9 +66,14 @@ class MonitorConfig:
     """predicted joints must stay this much further from their limits than I(s) asks (rad)."""
     speed_fraction: float = 0.95
     """predicted joint and tool speeds must stay below this fraction of I(s)'s limits."""
+    clearance_m: float = 0.005
+    """predicted robot geoms that may collide must stay this far apart (m): a held arm creeps."""
+    min_brake_steps: int = 3
+    """holds always played after the command, braked or not: a slowly drifting arm can still
+    reach a contact a step or two later."""
     max_brake_steps: int = 6
-    """holds played after the command (the arm brakes in 2-3); a trajectory whose arm has
-    not braked by then is unsafe."""
+    """holds played after the command at most (the arm brakes in 2-3); a trajectory whose arm
+    has not braked by then is unsafe."""
     braked_joint_speed: float = 0.3
     """the arm counts as braked when every joint is slower than this (rad/s: the posture
     term may still turn the joints while the tool stands) ..."""
@@ -82,8 +94,9 @@ class MonitorConfig:
             raise ValueError("margin_distance_m and margin_angle_rad must be >= 0")
         if not 0 < self.speed_fraction <= 1:
             raise ValueError(f"speed_fraction must be in (0, 1], got {self.speed_fraction}")
-        if self.max_brake_steps < 1:
-            raise ValueError(f"max_brake_steps must be >= 1, got {self.max_brake_steps}")
+        if not 0 <= self.min_brake_steps <= self.max_brake_steps or self.max_brake_steps < 1:
+            raise ValueError(f"need 0 <= min_brake_steps <= max_brake_steps and max_brake_steps >= 1, "
+                             f"got {self.min_brake_steps} and {self.max_brake_steps}")
         if self.braked_joint_speed <= 0 or self.braked_tool_speed <= 0 or self.settle_s < 0:
             raise ValueError("braked_joint_speed and braked_tool_speed must be > 0, settle_s >= 0")
 
@@ -104,6 +117,41 @@ class Trajectories:
     """(K,) bool: no constraint fired, but the arm was still moving after ``max_brake_steps`` holds."""
 
 
+class PostureDrift:
+    """Where the controller's null-space posture term carries a braked arm whose tool holds still.
+
+    The OSC pulls the joints toward ``READY_POSE`` in the null space of the tool Jacobian J, so
+    over the next seconds a held arm moves, to first order, along q + s N (q_ready - q) with
+    N = I - J^+ J, s from 0 to 1 (J^+ damped least squares). ``path`` samples that drift."""
+
+    DAMPING = 1e-2  # of the least-squares inverse: keeps N bounded near singular poses
+    FRACTIONS = np.array([0.25, 0.5, 0.75, 1.0])
+
+    def __init__(self, model: mujoco.MjModel) -> None:
+        self._model, self._data = model, mujoco.MjData(model)
+        joint = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
+        arm = [joint(name) for name in panda.ARM_JOINTS]
+        self._arm_qpos, self._arm_dof = model.jnt_qposadr[arm], model.jnt_dofadr[arm]
+        self._finger_qpos = model.jnt_qposadr[[joint(name) for name in panda.FINGER_JOINTS]]
+        self._tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
+        self._jac = np.zeros((6, model.nv))
+
+    def path(self, joint_pos: np.ndarray) -> np.ndarray:
+        """(K, 8) arm angles + gripper opening -> (K, len(FRACTIONS), 8) along the drift."""
+        out = np.repeat(joint_pos[:, None, :], len(self.FRACTIONS), axis=1)
+        for k, q in enumerate(joint_pos):
+            d = self._data
+            d.qpos[self._arm_qpos], d.qpos[self._finger_qpos] = q[:7], q[7] / 2
+            mujoco.mj_kinematics(self._model, d)
+            mujoco.mj_comPos(self._model, d)
+            mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
+            jac = self._jac[:, self._arm_dof]
+            pinv = jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
+            drift = (np.eye(7) - pinv @ jac) @ (panda.READY_POSE - q[:7])
+            out[k, :, :7] += self.FRACTIONS[:, None] * drift
+        return out
+
+
 class BrakingPredictor:
     """A twin of the world that plays K candidate commands forward, each followed by holds."""
 
@@ -115,6 +163,7 @@ class BrakingPredictor:
         self.monitor = monitor
         self._rows = np.arange(n_candidates)
         self._self_collision = SelfCollisionChecker(self.world.model)
+        self._drift = PostureDrift(self.world.model)
 
     def pose_mismatch(self, obs: np.ndarray) -> float:
         """How far the tool pose in ``obs`` (42,) is from the forward kinematics of its joints."""
@@ -129,11 +178,11 @@ class BrakingPredictor:
         world, cfg = self.world, self.monitor
         world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0))
         holds = np.zeros_like(actions)
-        holds[:, ACTION["gripper"]] = np.where(actions[:, ACTION["gripper"]] > 0, 1.0, -1.0)
+        holds[:, GRIPPER] = np.where(actions[:, GRIPPER] > 0, 1.0, -1.0)
         fired = {name: np.zeros(len(actions), dtype=bool) for name in CONSTRAINTS}
         depth = {name: np.zeros(len(actions)) for name in POSITION_CONSTRAINTS}
         step_actions = actions
-        for _ in range(1 + cfg.max_brake_steps):
+        for step in range(1 + cfg.max_brake_steps):
             result = world.step(step_actions)
             finite = np.all(np.isfinite(result.obs), axis=1)
             for name in CONSTRAINTS:
@@ -141,17 +190,30 @@ class BrakingPredictor:
             self._deepen(depth, result.obs, finite)
             moving = ~finite | self._moving(result.obs)
             # Judged once every trajectory has braked or already fired: a fired one stays unsafe.
-            if not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
+            if step >= cfg.min_brake_steps and not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
                 break
             step_actions = holds
         settled = self._settled(result.obs)
         self._deepen(depth, settled, finite)
         fired["self_collision"] |= self._self_collision(OBS.get(settled, "joint_pos"))
+        # Then the posture term's slow drift, with the tool held: joint limits and self-collision along it.
+        path = self._drift.path(np.where(finite[:, None], OBS.get(result.obs, "joint_pos"), 0.0))  # (K, S, 8)
+        drifted = np.repeat(result.obs[:, None, :], path.shape[1], axis=1)
+        OBS.get(drifted, "joint_pos")[:] = path
+        for s in range(path.shape[1]):
+            self._deepen(depth, drifted[:, s], finite)
+        fired["self_collision"] |= self._self_collision(path.reshape(-1, path.shape[2])).reshape(path.shape[:2]).any(axis=1)
         return Trajectories(fired, depth, moving & ~np.logical_or.reduce(list(fired.values())))
 
     def _deepen(self, depth: dict[str, np.ndarray], obs: np.ndarray, finite: np.ndarray) -> None:
-        for name, d in self.world.safety.position_depth(obs).items():
+        for name, d in self.depth(obs).items():
             depth[name] = np.maximum(depth[name], np.where(finite, d, np.inf))
+
+    def depth(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        """(K, 42) -> {constraint: (K,)} how far inside each tightened position limit the states are."""
+        margin = self.monitor.clearance_m
+        joint_pos = np.nan_to_num(OBS.get(obs, "joint_pos"))
+        return dict(self.world.safety.position_depth(obs), self_collision=margin - self._self_collision.clearance(joint_pos, margin))
 
     def _settled(self, obs: np.ndarray) -> np.ndarray:
         """(K, 42) states moved on by ``settle_s`` of their joint and tool velocities."""
@@ -209,7 +271,6 @@ class SafetyMonitor:
     def __init__(self, world_config: WorldConfig, config: MonitorConfig = MonitorConfig()) -> None:
         self.config = config
         self._checker = SafetyChecker(world_config.safety)
-        self._limits = SafetyChecker(config.limits(world_config.safety))
         self._requested = BrakingPredictor(world_config, 1, config)
         self.scales = np.linspace(1.0, 0.0, config.clamp_levels)[1:-1]  # 0.9, ..., 0.1: tried after 1.0
         self._grid = BrakingPredictor(world_config, len(self.scales), config) if len(self.scales) else None
@@ -246,7 +307,7 @@ class SafetyMonitor:
                              "where its joint angles put the tool")
         current = {name: bool(v[0]) for name, v in
                    self._checker.evaluate(obs[None], self._self_collision(OBS.get(obs, "joint_pos"))).items()}
-        depth = {name: float(d[0]) for name, d in self._limits.position_depth(obs[None]).items()}
+        depth = {name: float(d[0]) for name, d in self._requested.depth(obs[None]).items()}
         self._observed = _Observed(obs, current, depth)
         return current
 
@@ -254,7 +315,7 @@ class SafetyMonitor:
         """(7,) requested action -> Decision, against the last observation."""
         observed = self._observed
         action = np.asarray(action, dtype=np.float64)
-        close = bool(action.shape == (ACTION_DIM,) and action[ACTION["gripper"]][0] > 0)
+        close = bool(action.shape == (ACTION_DIM,) and action[GRIPPER] > 0)
         if observed is None:
             return self._hold(close, {}, (), "no valid observation to judge the command against")
         if action.shape != (ACTION_DIM,) or not np.all(np.isfinite(action)):
@@ -265,7 +326,7 @@ class SafetyMonitor:
             return Decision(FORWARD, action.copy(), 1.0, observed.current, names)
         if self._grid is not None:
             candidates = np.repeat(action[None], len(self.scales), axis=0)
-            candidates[:, : ACTION["gripper"].start] *= self.scales[:, None]
+            candidates[:, ARM] *= self.scales[:, None]
             unsafe, _ = self._judge(observed, self._grid, candidates)
             safe = np.flatnonzero(~unsafe)
             if safe.size:
@@ -284,6 +345,8 @@ class SafetyMonitor:
         for name in POSITION_CONSTRAINTS:
             if observed.depth[name] > 0:  # already outside: only going deeper is unsafe
                 fired[name] = paths.depth[name] > observed.depth[name] + _DEPTH_TOLERANCE
+            elif name == "self_collision":  # the twin's sensor sees contact; the clearance is the tightened limit
+                fired[name] = fired[name] | (paths.depth[name] > _DEPTH_TOLERANCE)
         return np.logical_or.reduce(list(fired.values())), fired
 
     @staticmethod

@@ -10,9 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slim_core.layout import OBS_DIM
-from slim_core.recording.messages import ARM_DIM, command_action
-SKILL_DIM = 6
+from slim_core.layout import ARM_DIM, OBS_DIM, SKILL_DIM
+from slim_core.recording.messages import command_to_action
 # Joy axes are float32: 1.0 survives exactly, but values computed in float64 and rounded
 # may land a few ulps above 1.
 _RANGE_TOLERANCE = 1e-6
@@ -177,7 +176,7 @@ def validate_arm_command(
         raise InvalidMessage(f"arm command buttons must be [gripper] with gripper 0 (open) or 1 (close), got {buttons.tolist()}")
     check_frame(frame_id, frames, "arm command")
     check_stamp(stamp_ns, now_ns, stamp_policy, "arm command")
-    return command_action(np.clip(arm, -1.0, 1.0), bool(buttons[0]))
+    return command_to_action(arm, bool(buttons[0]))  # within float32 rounding of [-1, 1]: the world clips
 
 
 def validate_skill(values) -> np.ndarray:

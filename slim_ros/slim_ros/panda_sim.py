@@ -27,7 +27,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, RateLimit, StampPolicy, validate_reset_seed
 from slim_core.world.world import PandaWorld, WorldConfig
-from slim_ros.plumbing import Reporter, SourceCheck, command_action, guarded, qos, run, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, joy_to_action, guarded, qos, run, to_msg
 
 
 class PandaSim(Node):
@@ -105,7 +105,7 @@ class PandaSim(Node):
         now = self.now_ns()
         try:
             self.command_source.admit(info)
-            action = command_action(msg, now, self.frames, self.stamp_policy)
+            action = joy_to_action(msg, now, self.frames, self.stamp_policy)
         except InvalidMessage as error:
             self.reject(str(error))
             return

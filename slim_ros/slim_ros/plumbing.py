@@ -51,7 +51,7 @@ def stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def command_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: StampPolicy) -> np.ndarray:
+def joy_to_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: StampPolicy) -> np.ndarray:
     """The validated (7,) action of a sensor_msgs/Joy arm command; InvalidMessage says why not."""
     return validate_arm_command(
         msg.axes, msg.buttons, stamp_ns=stamp_ns(msg.header.stamp), now_ns=now_ns,

@@ -21,7 +21,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
 from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, validate_observation
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import Reporter, SourceCheck, command_action, guarded, qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, joy_to_action, guarded, qos, run, stamp_ns, to_msg
 
 DECISION_STATUS = "safety_monitor/decision"
 _LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
@@ -81,7 +81,7 @@ class SafetyMonitorNode(Node):
         now = self.now_ns()
         stamp = stamp_ns(msg.header.stamp)
         try:
-            action = command_action(msg, now, self.frames, self.stamp_policy)
+            action = joy_to_action(msg, now, self.frames, self.stamp_policy)
             self.request_order.check(stamp)
         except InvalidMessage as error:
             self.report(m.ERROR, f"dropped arm command: {error}")
