@@ -42,6 +42,8 @@ FORWARD, CLAMP, REPLACE = "forward", "clamp", "replace"
 # Constraints with a depth (how far a state is inside the tightened limit): outside one
 # already, a trajectory counts as safe for it when it goes no deeper.
 POSITION_CONSTRAINTS = ("joint_position", "workspace", "self_collision")
+# A joint this close to its tightened margin (rad) may be turned away from it by a recovery command.
+_NEAR_LIMIT_RAD = 0.1
 # Growth of a violation depth below this is rounding, not motion (m or rad).
 _DEPTH_TOLERANCE = 1e-6
 # An observed tool pose this far from the forward kinematics of the observed joints (m, or
@@ -136,16 +138,20 @@ class PostureDrift:
         self._tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
         self._jac = np.zeros((6, model.nv))
 
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """(6, 7) tool-centre-point Jacobian (linear; angular, world frame) at arm angles + opening (8,)."""
+        d = self._data
+        d.qpos[self._arm_qpos], d.qpos[self._finger_qpos] = q[:7], q[7] / 2
+        mujoco.mj_kinematics(self._model, d)
+        mujoco.mj_comPos(self._model, d)
+        mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
+        return self._jac[:, self._arm_dof].copy()
+
     def path(self, joint_pos: np.ndarray) -> np.ndarray:
         """(K, 8) arm angles + gripper opening -> (K, len(FRACTIONS), 8) along the drift."""
         out = np.repeat(joint_pos[:, None, :], len(self.FRACTIONS), axis=1)
         for k, q in enumerate(joint_pos):
-            d = self._data
-            d.qpos[self._arm_qpos], d.qpos[self._finger_qpos] = q[:7], q[7] / 2
-            mujoco.mj_kinematics(self._model, d)
-            mujoco.mj_comPos(self._model, d)
-            mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
-            jac = self._jac[:, self._arm_dof]
+            jac = self.jacobian(q)
             pinv = jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
             drift = (np.eye(7) - pinv @ jac) @ (panda.READY_POSE - q[:7])
             out[k, :, :7] += self.FRACTIONS[:, None] * drift
@@ -270,6 +276,7 @@ class SafetyMonitor:
 
     def __init__(self, world_config: WorldConfig, config: MonitorConfig = MonitorConfig()) -> None:
         self.config = config
+        self._world_config = world_config
         self._checker = SafetyChecker(world_config.safety)
         self._requested = BrakingPredictor(world_config, 1, config)
         self.scales = np.linspace(1.0, 0.0, config.clamp_levels)[1:-1]  # 0.9, ..., 0.1: tried after 1.0
@@ -332,7 +339,29 @@ class SafetyMonitor:
             if safe.size:
                 k = int(safe[0])
                 return Decision(CLAMP, candidates[k], float(self.scales[k]), observed.current, names)
+            recovery = self._recovery(observed, close)
+            if recovery is not None:
+                return Decision(REPLACE, recovery, 0.0, observed.current, names, "moved away from a joint limit")
         return self._hold(close, observed.current, names)
+
+    def _recovery(self, observed: _Observed, close_gripper: bool) -> np.ndarray | None:
+        """Near a joint limit a hold can creep on into it: the smallest tool motion on the grid
+        that turns the nearest joint away from its limit and whose trajectory is safe, or None."""
+        q = OBS.get(observed.obs, "joint_pos")
+        low, high = q[:7] - panda.JOINT_LOWER, panda.JOINT_UPPER - q[:7]
+        joint = int(np.argmin(np.minimum(low, high)))
+        if min(low[joint], high[joint]) > self._checker.config.joint_margin + self.config.margin_angle_rad + _NEAR_LIMIT_RAD:
+            return None
+        away = np.zeros(7)
+        away[joint] = 1.0 if low[joint] < high[joint] else -1.0
+        cfg = self._world_config
+        arm = self._requested._drift.jacobian(q) @ away / np.r_[[cfg.max_delta_pos] * 3, [cfg.max_delta_rot] * 3]
+        arm /= max(np.abs(arm).max(), 1e-12)
+        candidates = np.repeat(hold_action(close_gripper)[None], len(self.scales), axis=0)
+        candidates[:, ARM] = self.scales[::-1, None] * arm  # smallest first
+        unsafe, _ = self._judge(observed, self._grid, candidates)
+        safe = np.flatnonzero(~unsafe)
+        return candidates[int(safe[0])] if safe.size else None
 
     def _judge(self, observed: _Observed, predictor: BrakingPredictor, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
         """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
