@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "slim_core.commands.rollout",
     "slim_core.commands.bench",
     "slim_core.commands.learning",
+    "slim_core.commands.hrl",
     "slim_core.commands.plot",
     "slim_core.commands.recording",
     "slim_core.commands.ros",

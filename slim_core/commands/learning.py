@@ -46,9 +46,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     skills.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     skills.set_defaults(run=run_eval_skills)
-    from slim_core.commands.goals import register_eval
+    from slim_core.commands import goals, hrl
 
-    register_eval(kinds)
+    goals.register_eval(kinds)
+    hrl.register_eval(kinds)
     evaluate.set_defaults(run=lambda args: (evaluate.print_help(), 2)[1])
 
     export = subparsers.add_parser("export-policy", help="write the small acting-only policy file of a checkpoint")

@@ -103,6 +103,10 @@ class SkillCollector:
         stats["charts/terminated_rate"] = float(rollout.terminated.sum() / max(1.0, float(rollout.dones.sum())))
         return stats
 
+    def env_steps(self, rollout: Rollout) -> int:
+        """World control steps one rollout took."""
+        return rollout.steps * rollout.n_envs
+
     def state_dict(self) -> dict:
         return {"schedule": self.schedule.state_dict()}
 
@@ -158,7 +162,7 @@ class Trainer:
         torch.set_num_threads(self.threads)
         stats |= self.algorithm.update(self.rollout)
         done = time.perf_counter()
-        batch = self.rollout.steps * self.rollout.n_envs
+        batch = self.collector.env_steps(self.rollout)
         self.iteration += 1
         self.env_steps += batch
         self.wall_seconds += done - start

@@ -1,0 +1,77 @@
+"""HRL and PPO-from-scratch on the downstream tasks: the task's reward and episode rules on
+hand-made states, a decision running K skill steps, the CLI round trip and the hrl:PATH plug-in."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from slim_core.cli import main
+from slim_core.control import make_selector
+from slim_core.control.hrl import GoalTask, HighLevelPolicy, downstream_config
+from slim_core.layout import OBS
+from slim_core.learning.policy import SkillPolicy, default_policy_path
+from slim_core.rewards import task_reward
+
+TINY = dict(n_envs=4, rollout_steps=4, minibatches=2, phi_minibatches=2, epochs=1)
+
+
+def test_task_reward_is_progress_in_thresholds_plus_the_bonus():
+    # 10 cm -> 5 cm away with a 5 cm threshold: one threshold of progress; reached adds the bonus.
+    assert task_reward(0.10, 0.05, False, 0.05, 10.0) == pytest.approx(1.0)
+    assert task_reward(0.06, 0.01, True, 0.05, 10.0) == pytest.approx(11.0)
+    assert task_reward(0.05, 0.10, False, 0.05, 10.0) == pytest.approx(-1.0)  # moving away costs
+
+
+def test_a_goal_at_the_cube_is_reached_pays_the_bonus_ends_and_gets_a_new_goal():
+    task = GoalTask(downstream_config("position", None, **TINY), seed=0, threads=1)
+    cube = OBS.get(task.obs, "object_pos").copy()
+    task.goals = cube.copy()
+    task.goals[1:, 0] += 0.3  # worlds 1-3: 30 cm away, not reached by one hold step
+    step = task.step(np.tile([0, 0, 0, 0, 0, 0, -1.0], (4, 1)))  # hold, gripper open
+    assert step.reached.tolist() == [True, False, False, False]
+    assert step.terminated.tolist() == [True, False, False, False] and not step.truncated.any()
+    assert step.reward[0] == pytest.approx(10.0, abs=0.05)  # bonus, ~no progress
+    assert np.all(np.abs(step.reward[1:]) < 0.05)
+    assert not np.allclose(task.goals[0], cube[0])  # a new goal for the new episode
+    np.testing.assert_allclose(task.goals[1:], cube[1:] + [0.3, 0, 0])
+    assert step.states.tolist() == [1, 1, 1, 1]
+
+
+def test_an_hrl_decision_runs_k_skill_steps_and_the_episode_ends_on_the_time_limit():
+    config = downstream_config("orientation", default_policy_path(), **TINY, steps_per_selection=5, episode_steps=10)
+    task = GoalTask(config, seed=1, threads=1)
+    assert task.condition().shape == (4, 4)
+    start = task.world.time
+    first = task.step(np.random.default_rng(0).normal(size=(4, 6)))
+    assert first.states.tolist() == [5, 5, 5, 5] and not (first.terminated | first.truncated).any()
+    np.testing.assert_allclose(task.world.time - start, 5 * task.world.config.control_dt)  # K = 5 skill steps
+    second = task.step(np.random.default_rng(1).normal(size=(4, 6)))
+    assert (second.truncated | second.terminated).all()  # 2 decisions x 5 steps = the 10-step episode
+    with pytest.raises(ValueError, match="multiple"):
+        GoalTask(downstream_config("position", default_policy_path(), **TINY, steps_per_selection=3, episode_steps=10), seed=0, threads=1)
+
+
+def test_cli_train_hrl_eval_hrl_and_the_hrl_selector_plug_in(tmp_path, capsys):
+    run = tmp_path / "hrl"
+    sets = [f"--set={k}={v}" for k, v in TINY.items()]
+    args = ["train-hrl", "--task", "position", "--skills", str(default_policy_path()), "--steps", "800", "--threads", "1", "--out", str(run), "--no-progress", *sets]
+    assert main(args) == 0
+    assert main(["train-hrl", "--resume", str(run), "--task", "position", "--steps", "1600"]) == 2  # conflicting flags
+    assert main(["train-hrl", "--task", "position", "--steps", "10", "--out", str(tmp_path / "x")]) == 2  # no --skills / --scratch
+    capsys.readouterr()
+    assert main(["eval", "hrl", str(run), "--task", "position", "--goals", "3", "--seeds", "1", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["env_steps"] == 800 and 0.0 <= summary["success_rate_mean"] <= 1.0 and 0.0 <= summary["safety_rate_mean"] <= 1.0
+    assert main(["eval", "hrl", str(run), "--task", "orientation", "--goals", "3", "--seeds", "1"]) == 1  # wrong task
+    selector = make_selector(f"hrl:{run}", SkillPolicy.load(default_policy_path()), "position")
+    assert isinstance(selector, HighLevelPolicy)
+    z = selector.select(np.zeros((2, 42)), np.full((2, 3), 0.3))
+    np.testing.assert_allclose(np.linalg.norm(z, axis=1), 1.0)
+    with pytest.raises(ValueError, match="position matching, not orientation"):
+        make_selector(f"hrl:{run}", SkillPolicy.load(default_policy_path()), "orientation")
+    scratch = tmp_path / "ppo"
+    assert main(["train-hrl", "--task", "orientation", "--scratch", "--steps", "32", "--threads", "1", "--out", str(scratch), "--no-progress", "--set=n_envs=4", "--set=rollout_steps=8", "--set=minibatches=2", "--set=phi_minibatches=2"]) == 0
+    assert main(["eval", "hrl", str(scratch), "--task", "orientation", "--goals", "2", "--seeds", "1"]) == 0
