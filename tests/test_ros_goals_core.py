@@ -120,13 +120,12 @@ def test_controller_selects_every_k_steps_and_on_a_new_goal_then_holds_when_reac
     loop = ControllerLoop(selector, steps_per_selection=3)
     far = observation([0.3, 0.2, 0.025])
     assert loop.step(far) is None and loop.state == IDLE  # no goal: nothing
-    loop.set_goal(Goal(POINTS[0], np.array(IDENTITY)))
+    np.testing.assert_array_equal(loop.set_goal(Goal(POINTS[0], np.array(IDENTITY))), np.eye(6)[1])  # at once, on the latest obs
     published = [loop.step(far) for _ in range(7)]
-    # steps 0, 3, 6 choose a skill (calls 1, 2, 3 -> e_1, e_2, e_3); the others publish nothing
-    assert [p is not None for p in published] == [True, False, False, True, False, False, True]
-    np.testing.assert_array_equal(published[6], np.eye(6)[3])
-    loop.set_goal(Goal(POINTS[1], np.array(IDENTITY)))
-    assert loop.step(far) is not None and selector.calls == 4  # a new goal chooses at once
+    # then every 3rd observation: steps 2 and 5 choose (calls 2, 3 -> e_2, e_3); the others publish nothing
+    assert [p is not None for p in published] == [False, False, True, False, False, True, False]
+    np.testing.assert_array_equal(published[5], np.eye(6)[3])
+    assert loop.set_goal(Goal(POINTS[1], np.array(IDENTITY))) is not None and selector.calls == 4  # a new goal chooses at once
     assert loop.step(observation(POINTS[1] + [0.0, 0.049, 0.0])) is STOP  # 4.9 cm: reached, stop the skill
     assert loop.state == REACHED and loop.status()["distance"] == pytest.approx(0.049)
     assert loop.step(far) is None  # reached stays reached until a new goal
@@ -135,7 +134,7 @@ def test_controller_selects_every_k_steps_and_on_a_new_goal_then_holds_when_reac
 def test_controller_times_out_and_cancel_stops_a_running_skill():
     loop = ControllerLoop(ConstantSelector(), steps_per_selection=25, goal_timeout_steps=2)
     far = observation([0.3, 0.2, 0.025])
-    loop.set_goal(Goal(POINTS[0], np.array(IDENTITY)))
+    assert loop.set_goal(Goal(POINTS[0], np.array(IDENTITY))) is None  # no observation yet: choose at the first
     assert loop.step(far) is not None and loop.step(far) is None
     assert loop.step(far) is STOP and loop.state == FAILED
     loop.set_goal(Goal(POINTS[0], np.array(IDENTITY)))

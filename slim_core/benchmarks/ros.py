@@ -1,16 +1,20 @@
 """``slim bench ros``: the ROS 2 graph's control rate, latency and unthrottled speed.
 
-Four graph runs as separate processes, inside a loopback-only namespace (the command
+Five graph runs as separate processes, inside a loopback-only namespace (the command
 re-execs itself under ``scripts/netns-run`` when needed):
 
-1. real time (20 Hz): panda_sim + skill_executor + safety_monitor, the control-loop nodes
+1. the full graph (sim, executor, monitor, hrl_controller, waypoint_planner) in real time while
+   it follows Table I's row 1 (``goal_layer_*``), and the controller's goal-to-skill latency:
+   from the planner stamping a goal to the first skill published for it. The skills are the
+   shipped ones with a random phi where they have none: timing does not depend on phi's training.
+2. real time (20 Hz): panda_sim + skill_executor + safety_monitor, the control-loop nodes
    under SCHED_FIFO (``--realtime-priority``, as robot control stacks run). The simulator
    measures the rate of fresh commands and the latency from publishing an observation to
    receiving the command that answers it (through executor and monitor).
-2. baseline, same pacing and priority: panda_sim + hold_responder, which answers each
-   observation at once with no policy and no safety check: one round trip, the floor of (1).
-3. the graph of (1) at normal scheduling priority (``*_normal_priority``): what the priority buys.
-4. unthrottled (lockstep, ``real_time_factor`` 0, normal priority: a busy loop must not hold a
+3. baseline, same pacing and priority: panda_sim + hold_responder, which answers each
+   observation at once with no policy and no safety check: one round trip, the floor of (2).
+4. the graph of (2) at normal scheduling priority (``*_normal_priority``): what the priority buys.
+5. unthrottled (lockstep, ``real_time_factor`` 0, normal priority: a busy loop must not hold a
    shared core at real-time priority): ``sim_realtime_factor`` = simulated / wall time,
    against the bare world stepped in this process with no ROS (``bare_world_realtime_factor``).
 
@@ -47,16 +51,25 @@ def register(bench: argparse._SubParsersAction) -> None:
         run(args.seconds, args.unthrottled_seconds, args.warmup, args.realtime_priority), args.json))
 
 
-def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: float, warmup: float, priority: int = 0) -> dict:
-    from slim_core.runtime.graph import Graph
+def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: float, warmup: float, priority: int = 0,
+             send: tuple[str, ...] = ()) -> dict:
+    """One graph run; ``send``: `slim ros send` arguments published once the graph is up (before the warm-up)."""
+    import subprocess
+
+    from slim_core.runtime.graph import Graph, node_environment
 
     stats = log_dir / "stats.json"
     overrides = {**overrides, "panda_sim": {**overrides.get("panda_sim", {}), "stats_path": str(stats)}}
-    if "skill_executor" in nodes:
-        overrides["skill_executor"] = {**overrides.get("skill_executor", {}), "stats_path": str(log_dir / "executor.json")}
+    node_stats = {"skill_executor": log_dir / "executor.json", "hrl_controller": log_dir / "controller.json"}
+    for node, path in node_stats.items():
+        if node in nodes:
+            overrides[node] = {**overrides.get(node, {}), "stats_path": str(path)}
     with Graph(log_dir, overrides=overrides, realtime_priority=priority) as graph:
         graph.start(nodes)
         graph.wait_ready()
+        if send:
+            subprocess.run([sys.executable, "-m", "slim_ros.sender", *send], env=node_environment(), check=True,
+                           capture_output=True, timeout=60)
         time.sleep(warmup)  # discovery, first callbacks, torch warm-up
         graph.signal("panda_sim", signal.SIGUSR1)
         time.sleep(seconds)
@@ -64,9 +77,27 @@ def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: fl
     if any(codes.values()):
         raise RuntimeError(f"a node failed: {codes}; logs in {log_dir}")
     result = json.loads(stats.read_text())
-    if (log_dir / "executor.json").exists():
-        result.update({k: v for k, v in json.loads((log_dir / "executor.json").read_text()).items() if k.startswith("policy")})
+    for path in node_stats.values():
+        if path.exists():
+            result.update({k: v for k, v in json.loads(path.read_text()).items() if k.startswith(("policy", "goal"))})
     return result
+
+
+def _policy_with_phi(folder: Path) -> Path:
+    """The shipped skills, with a seeded random phi where the file has none: the goal layer's
+    timing (what this measures) does not depend on what phi learned."""
+    import torch
+
+    from slim_core.layout import OBS
+    from slim_core.learning.networks import StatePhi
+    from slim_core.learning.policy import SkillPolicy, default_policy_path
+
+    policy = SkillPolicy.load(default_policy_path()) if default_policy_path().exists() else SkillPolicy.untrained()
+    if policy.phi is None:
+        torch.manual_seed(0)
+        phi = StatePhi(torch.as_tensor(OBS.indices(list(policy.config.skill_input))), policy.config.phi_hidden)
+        policy = SkillPolicy(policy.actor, policy.obs_norm, policy.config, policy.description + " + random phi (timing only)", phi)
+    return policy.save(folder / "policy_with_phi.pt")
 
 
 def _bare_world_realtime_factor(steps: int = 200) -> float:
@@ -85,6 +116,7 @@ def _bare_world_realtime_factor(steps: int = 200) -> float:
 
 
 def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float = 2.0, priority: int = 10) -> dict:
+    from slim_core.runtime.graph import GOAL_GRAPH
     from slim_core.runtime.netns import reexec_confined, require_confinement
 
     if seconds <= 0 or unthrottled_seconds <= 0 or warmup < 0:
@@ -96,14 +128,22 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     skill = {"skill_executor": {"initial_skill": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]}}
     graph_nodes = ("panda_sim", "skill_executor", "safety_monitor")
 
-    print(f"[1/4] real-time graph, priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
+    print(f"[1/5] real-time graph with the goal layer following a trajectory, priority {priority}, {seconds:g} s ...",
+          file=sys.stderr, flush=True)
+    policy = {"policy_path": str(_policy_with_phi(root))}
+    # 100 points 10 cm apart, 0.25 s each: a new goal at least every 5 steps, for longer than the run.
+    timeout_s = max(0.25, (warmup + seconds) / 80)
+    zigzag = ";".join(f"0.5,{0.05 if k % 2 else -0.05},0.025" for k in range(100))
+    goals = _measure(root / "goals", GOAL_GRAPH, {"skill_executor": policy, "hrl_controller": policy,
+                                                  "waypoint_planner": {"waypoint_timeout_s": timeout_s}},
+                     seconds, warmup, priority, send=("waypoints", zigzag))
+    print(f"[2/5] real-time graph, priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
     realtime = _measure(root / "realtime", graph_nodes, skill, seconds, warmup, priority)
-    print(f"[2/4] baseline (hold_responder), priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
-    baseline = _measure(root / "baseline", ("panda_sim", "hold_responder"), {"panda_sim": {"command_source": "hold_responder"}},
-                        seconds, warmup, priority)
-    print(f"[3/4] real-time graph, normal priority, {seconds:g} s ...", file=sys.stderr, flush=True)
+    print(f"[3/5] baseline (hold_responder), priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
+    baseline = _measure(root / "baseline", ("panda_sim", "hold_responder"), {}, seconds, warmup, priority)
+    print(f"[4/5] real-time graph, normal priority, {seconds:g} s ...", file=sys.stderr, flush=True)
     normal = _measure(root / "normal_priority", graph_nodes, skill, seconds, warmup)
-    print(f"[4/4] unthrottled graph, {unthrottled_seconds:g} s ...", file=sys.stderr, flush=True)
+    print(f"[5/5] unthrottled graph, {unthrottled_seconds:g} s ...", file=sys.stderr, flush=True)
     lockstep = _measure(root / "unthrottled", graph_nodes, {**skill, "panda_sim": {"real_time_factor": 0.0}},
                         unthrottled_seconds, warmup)
     bare = _bare_world_realtime_factor()
@@ -111,6 +151,13 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     requested = realtime["requested_control_rate_hz"]
     rate = realtime["control_rate_hz"]
     return {
+        "goal_layer_control_rate_hz": goals["control_rate_hz"],
+        "goal_layer_obs_to_cmd_latency_ms_p50": goals["obs_to_cmd_latency_ms_p50"],
+        "goal_layer_obs_to_cmd_latency_ms_p90": goals["obs_to_cmd_latency_ms_p90"],
+        "goal_to_skill_latency_ms_p50": goals.get("goal_to_skill_latency_ms_p50"),
+        "goal_to_skill_latency_ms_p90": goals.get("goal_to_skill_latency_ms_p90"),
+        "goals": goals.get("goals", 0),
+        "goal_to_skill_target_met": goals.get("goal_to_skill_latency_ms_p90", float("inf")) < 1e3 / requested,
         "requested_control_rate_hz": requested,
         "control_rate_hz": rate,
         "control_rate_error_pct": 100.0 * (rate - requested) / requested,

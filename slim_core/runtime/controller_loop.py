@@ -2,7 +2,8 @@
 
 The selector is any ``slim_core.control.SkillSelector`` (the zero-shot one, or the trained
 HRL policy), called as the goal-conditioned rollout calls it: every ``steps_per_selection``
-observations and at once when the goal changes. States:
+observations and at once when the goal changes (on the latest observation: a goal handed over
+after a step is answered without waiting for the next one). States:
 
   idle     no goal (at start, after a cancel): no skill, the arm holds
   active   pursuing the goal
@@ -43,13 +44,22 @@ class ControllerLoop:
         self.state = IDLE
         self.distance: float | None = None
         self.skill: np.ndarray | None = None
+        self.obs: np.ndarray | None = None
+        """the latest observation (42,)."""
         self._steps_on_goal = 0
         self._since_selection = 0
 
-    def set_goal(self, goal: Goal) -> None:
-        """Pursue ``goal`` from the next observation on (a new goal selects a skill at once)."""
+    def set_goal(self, goal: Goal) -> np.ndarray | None:
+        """Pursue ``goal``: with an observation at hand, choose at once (returns z, or STOP if it is
+        already reached); otherwise at the next observation."""
         self.goal, self.state = goal, ACTIVE
         self._steps_on_goal, self._since_selection = 0, self.steps_per_selection
+        if self.obs is None:
+            return None
+        if self._reached(self.obs):
+            self.state = REACHED
+            return self._stop()
+        return self._select(self.obs)
 
     def cancel(self) -> np.ndarray | None:
         """Drop the goal; returns STOP if a skill was running."""
@@ -58,16 +68,10 @@ class ControllerLoop:
 
     def step(self, values) -> np.ndarray | None:
         """One observation (42,) -> the skill message to publish now (z (6,) or STOP), or None."""
-        obs = validate_observation(values)
+        obs = self.obs = validate_observation(values)
         if self.state != ACTIVE:
             return None
-        if self.task == "orientation":
-            cube, target = OBS.get(obs, "object_quat"), self.goal.orientation
-            self.distance, reached = float(orientation_distance(cube, target)), bool(orientation_reached(cube, target))
-        else:
-            cube, target = OBS.get(obs, "object_pos"), self.goal.position
-            self.distance, reached = float(position_distance(cube, target)), bool(position_reached(cube, target))
-        if reached:
+        if self._reached(obs):
             self.state = REACHED
             return self._stop()
         if self.goal_timeout_steps and self._steps_on_goal >= self.goal_timeout_steps:
@@ -77,8 +81,24 @@ class ControllerLoop:
         if self._since_selection < self.steps_per_selection:
             self._since_selection += 1
             return None
+        return self._select(obs)
+
+    def _target(self) -> np.ndarray:
+        return self.goal.orientation if self.task == "orientation" else self.goal.position
+
+    def _reached(self, obs: np.ndarray) -> bool:
+        """Whether the cube is at the goal; keeps the distance for the status."""
+        if self.task == "orientation":
+            cube = OBS.get(obs, "object_quat")
+            self.distance = float(orientation_distance(cube, self.goal.orientation))
+            return bool(orientation_reached(cube, self.goal.orientation))
+        cube = OBS.get(obs, "object_pos")
+        self.distance = float(position_distance(cube, self.goal.position))
+        return bool(position_reached(cube, self.goal.position))
+
+    def _select(self, obs: np.ndarray) -> np.ndarray:
         self._since_selection = 1
-        self.skill = np.asarray(self.selector.select(obs[None], target[None])[0], dtype=np.float64)
+        self.skill = np.asarray(self.selector.select(obs[None], self._target()[None])[0], dtype=np.float64)
         return self.skill
 
     def _stop(self) -> np.ndarray | None:

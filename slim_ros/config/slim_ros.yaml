@@ -41,6 +41,7 @@ hrl_controller:
     frames: ["world"]
     max_age_s: 2.0
     torch_threads: 1
+    stats_path: ""
 
 waypoint_planner:
   ros__parameters:

@@ -13,9 +13,11 @@ the node reports why on /diagnostics and refuses goals with that reason.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
@@ -57,7 +59,10 @@ class HrlControllerNode(Node):
                             floating_point_range=[FloatingPointRange(from_value=0.01, to_value=3600.0)])
         torch.set_num_threads(declare("torch_threads", 1, "CPU threads for the selector",
                                       integer_range=[IntegerRange(from_value=1, to_value=64)]))
+        self.stats_path = declare("stats_path", "", "write goal-to-skill latencies (ms percentiles) as JSON here on shutdown")
         self.rules = GoalRules(frames=frames, stamp=StampPolicy(max_age_s=max_age_s, max_future_s=0.5))
+        self.goal_stamp_ns: int | None = None  # the pending goal's stamp until its first skill is out
+        self.goal_to_skill_s: list[float] = []
         self.planner_state: str | None = None  # the state in the planner's last status
 
         self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
@@ -103,7 +108,8 @@ class HrlControllerNode(Node):
         except ValueError as error:  # InvalidMessage included
             self.reject(f"rejected goal: {error}")
             return
-        self.loop.set_goal(goal)
+        self.goal_stamp_ns = stamp_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
+        self.publish_skill(self.loop.set_goal(goal))
 
     def on_waypoints(self, msg: PathMsg) -> None:
         if not msg.poses:  # the cancel message; non-empty paths are the planner's business
@@ -123,17 +129,23 @@ class HrlControllerNode(Node):
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
-        if skill is not None:
-            self.pub_skill.publish(to_msg(Float64MultiArray, m.skill(skill)))
+        self.publish_skill(skill)
         self.publish_status()
+
+    def publish_skill(self, skill) -> None:
+        if skill is None:
+            return
+        self.pub_skill.publish(to_msg(Float64MultiArray, m.skill(skill)))
+        if self.goal_stamp_ns is not None:  # the first skill for this goal
+            self.goal_to_skill_s.append((self.get_clock().now().nanoseconds - self.goal_stamp_ns) * 1e-9)
+            self.goal_stamp_ns = None
 
     # ------------------------------------------------------------------ helpers
     def cancel(self) -> None:
         if self.loop is None:
             return
-        stop = self.loop.cancel()
-        if stop is not None:
-            self.pub_skill.publish(to_msg(Float64MultiArray, m.skill(stop)))
+        self.goal_stamp_ns = None
+        self.publish_skill(self.loop.cancel())
 
     def publish_status(self) -> None:
         status = self.loop.status()
@@ -141,6 +153,16 @@ class HrlControllerNode(Node):
         text = status["state"] + ("" if distance is None else f": {distance:.3f} to the goal")
         self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(
             self.get_clock().now().nanoseconds, self.get_name(), _LEVEL.get(self.loop.state, m.OK), text, status)))
+
+    def close(self) -> None:
+        if not self.goal_to_skill_s:
+            return
+        ms = np.asarray(self.goal_to_skill_s) * 1e3
+        summary = {"goal_to_skill_latency_ms_p50": float(np.percentile(ms, 50)), "goal_to_skill_latency_ms_p90": float(np.percentile(ms, 90)),
+                   "goal_to_skill_latency_ms_max": float(ms.max()), "goals": len(ms)}
+        if self.stats_path:
+            Path(self.stats_path).write_text(json.dumps(summary, indent=2))
+        self.get_logger().info("goal to skill: " + json.dumps(summary))
 
     def reject(self, reason: str) -> None:
         self.get_logger().error(reason)
