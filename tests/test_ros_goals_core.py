@@ -204,3 +204,16 @@ def test_the_simulator_starts_where_a_plain_world_of_the_same_seed_starts():
     plain = PandaWorld(WorldConfig(), n_envs=1, seed=3)
     loop = SimLoop(PandaWorld(WorldConfig(), n_envs=1, seed=3))
     np.testing.assert_array_equal(OBS.get(loop.obs, "object_pos"), plain.object_poses()[0, 0, :3])
+
+
+def test_arrangement_metrics_of_a_plan_find_each_cubes_slot_as_its_last_point():
+    from slim_core.recording.analyze import RunArrays, arrangement_metrics_of_plan
+
+    waypoints = np.array([[0.45, 0.0, 0.025], [0.5, 0.0, 0.025], [0.55, 0.0, 0.025], [0.6, 0.0, 0.025]])
+    run = RunArrays(np.zeros((4, 3)), np.array([False, False, False, True]), {}, waypoints=waypoints,
+                    waypoint_index=np.array([0, 1, 2, 3]), active_object=np.array([1, 1, 0, 0]),
+                    final_cubes=np.array([[0.6, 0.1, 0.025], [0.5, 0.03, 0.025], [0.3, 0.2, 0.025]]))
+    result = arrangement_metrics_of_plan(run)
+    # cube 1's slot is point 1: 3 cm away (placed); cube 0's is point 3: 10 cm away; cube 2 took no part
+    assert result["points_success"] == 1.0 and result["overall_success"] == 0.0
+    assert result["max_distance"] == pytest.approx(0.1) and result["safety_rate"] == 0.75

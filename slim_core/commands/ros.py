@@ -55,8 +55,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     send_parser.add_argument("values", nargs="*", help="the command's values (see above)")
     _add_netns(send_parser)
     send_parser.set_defaults(run=send)
-    follow_parser = commands.add_parser("follow", help="start the graph, follow one Table I trajectory, print its metrics from the bag")
-    follow_parser.add_argument("name", help="trajectory name or its Table I row (1-6)")
+    follow_parser = commands.add_parser("follow", help="start the graph, follow one Table I row, print its metrics from the bag")
+    follow_parser.add_argument("name", help="trajectory name or its Table I row (1-6), or an arrangement: line, pyramid (three cubes)")
     follow_parser.add_argument("--json", action="store_true", help="print the metrics as one JSON line last")
     follow_parser.add_argument("--real-time", action="store_true", help="step at 20 Hz wall time (default: lockstep, as fast as the graph answers)")
     follow_parser.add_argument("--seed", type=int, default=0, help="world seed: the cube's start (default 0)")
@@ -156,10 +156,13 @@ def follow(args: argparse.Namespace) -> int:
     from slim_core.runtime.netns import reexec_confined
     from slim_core.runtime.sending import trajectory_spec
 
+    from slim_core.tasks.arrangements import ARRANGEMENT_NAMES, N_CUBES
+
+    arrangement = args.name in ARRANGEMENT_NAMES
     try:
-        name = trajectory_spec(args.name)
+        name = args.name if arrangement else trajectory_spec(args.name)
         if not isinstance(name, str):
-            raise ValueError(f"{args.name!r} is not one of the six trajectories")
+            raise ValueError(f"{args.name!r} is neither one of the six trajectories nor {' nor '.join(ARRANGEMENT_NAMES)}")
         if args.steps_per_point < 1 or args.steps_per_selection < 1 or args.timeout <= 0:
             raise ValueError("--steps-per-point and --steps-per-selection must be >= 1, --timeout > 0")
     except ValueError as error:
@@ -173,7 +176,8 @@ def follow(args: argparse.Namespace) -> int:
 
     policy = {"policy_path": args.policy}
     overrides = {
-        "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 2**31 - 1},
+        "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 2**31 - 1,
+                      "n_cubes": N_CUBES if arrangement else 1},
         "skill_executor": policy,
         "hrl_controller": {**policy, "steps_per_selection": args.steps_per_selection},
         "waypoint_planner": {"waypoint_timeout_s": args.steps_per_point / CONTROL_HZ},
@@ -186,13 +190,13 @@ def follow(args: argparse.Namespace) -> int:
         graph.wait_ready()
         if "unavailable" in graph.log("hrl_controller"):
             raise RuntimeError(graph.log("hrl_controller").split("ready: ")[-1].strip())
-        sent = subprocess.run([sys.executable, "-m", "slim_ros.sender", "waypoints", name], env=node_environment(),
+        sent = subprocess.run([sys.executable, "-m", "slim_ros.sender", "arrange" if arrangement else "waypoints", name], env=node_environment(),
                               capture_output=True, text=True, timeout=60)
         if sent.returncode != 0:
             raise RuntimeError(sent.stderr.strip())
         print(f"following {name} ({sent.stdout.strip()}); waiting for the planner ...", file=sys.stderr, flush=True)
         taken_by = time.monotonic() + 30.0
-        while "following" not in graph.log("waypoint_planner"):
+        while "plan 1 started" not in graph.log("waypoint_planner"):
             if time.monotonic() > taken_by:
                 raise RuntimeError("the planner did not take the path within 30 s (see its log)")
             time.sleep(0.05)
@@ -213,12 +217,13 @@ def follow(args: argparse.Namespace) -> int:
         print(f"slim ros follow: {error}", file=sys.stderr)
         return 1
     graph.stop()
-    from slim_core.recording.analyze import format_table, plan_arrays_from_bag, run_metrics
+    from slim_core.recording.analyze import arrangement_metrics_of_plan, format_table, plan_arrays_from_bag, run_metrics
     from slim_core.recording.bag import BagError, BagReader
 
     try:
-        result = {"trajectory": name, "seed": args.seed, "bag": str(bag),
-                  **run_metrics(plan_arrays_from_bag(BagReader(bag), plan=1))}
+        run = plan_arrays_from_bag(BagReader(bag), plan=1)
+        table = {f"arrangement/{k}": v for k, v in arrangement_metrics_of_plan(run).items()} if arrangement else {}
+        result = {"arrangement" if arrangement else "trajectory": name, "seed": args.seed, "bag": str(bag), **run_metrics(run), **table}
     except BagError as error:
         print(f"slim ros follow: {error}", file=sys.stderr)
         return 1

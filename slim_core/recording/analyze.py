@@ -29,6 +29,8 @@ class RunArrays:
     n_skills: int = 0
     waypoints: np.ndarray | None = None  # (K, 3) where the run followed a trajectory
     waypoint_index: np.ndarray | None = None  # (T,) the waypoint pursued at each step
+    active_object: np.ndarray | None = None  # (T,) the cube pursued at each step (ROS plans)
+    final_cubes: np.ndarray | None = None  # (C, 3) every cube after the last step (ROS plans)
 
 
 def run_metrics(run: RunArrays) -> dict[str, float]:
@@ -127,7 +129,21 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
     constraints = {name: np.array([c[name] for _, c in flags], dtype=bool) for name in flags[0][1]}
     run = RunArrays(positions, np.array([u for u, _ in flags], dtype=bool), constraints, n_skills=bag.counts().get(T.SKILL, 0))
     run.waypoints, run.waypoint_index = waypoints, np.array([pursued for _, _, pursued, _ in steps])
+    run.active_object = np.array([cube for *_, cube in steps])
+    run.final_cubes = np.array([messages.pose_to_array(p)[:3] for p in cubes[steps[-1][0]][1].poses])
     return run
+
+
+def arrangement_metrics_of_plan(run: RunArrays) -> dict[str, float]:
+    """Table I's arrangement columns of a ROS arrangement plan (``plan_arrays_from_bag``).
+
+    Each cube's path ends at its slot, so a cube's slot is the last point pursued with it; the
+    cubes' final positions are those after the plan's last step."""
+    if run.active_object is None or run.final_cubes is None:
+        raise ValueError("arrangement metrics need a ROS plan's arrays (plan_arrays_from_bag)")
+    cubes = np.unique(run.active_object)
+    slots = np.array([run.waypoints[run.waypoint_index[run.active_object == c].max()] for c in cubes])
+    return metrics.arrangement_metrics(run.final_cubes[cubes], slots, run.unsafe)
 
 
 def _waypoint_of(goal: np.ndarray, waypoints: np.ndarray, bag: BagReader) -> int:

@@ -83,10 +83,10 @@ class WaypointPlannerNode(Node):
             return
         if not len(points):
             self.loop.cancel("cancelled by an empty path: holding the arm")
+            self.get_logger().info(self.loop.reason)
         else:
             self.loop.follow(points)
             self.publish_plan()
-        self.get_logger().info(self.loop.reason)
         self.publish_changes()
 
     def on_arrangement(self, msg: PoseArray) -> None:
@@ -102,7 +102,6 @@ class WaypointPlannerNode(Node):
             self.reject(f"rejected arrangement: {error}")
             return
         self.publish_plan()
-        self.get_logger().info(self.loop.reason)
         self.publish_changes()
 
     def on_cube_poses(self, msg: PoseArray) -> None:
@@ -145,6 +144,7 @@ class WaypointPlannerNode(Node):
     def publish_plan(self) -> None:
         """The accepted plan's points, once per plan (the n-th message is plan n): what analysis and the view use."""
         self.pub_plan.publish(to_msg(Path, m.path(self.now_ns(), self.loop.waypoints)))
+        self.get_logger().info(f"plan {self.loop.plan_id} started: {self.loop.reason}")
 
     def publish_status(self, judged_stamp_ns: int) -> None:
         status = self.loop.status()
