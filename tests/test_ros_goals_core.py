@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -217,3 +219,27 @@ def test_arrangement_metrics_of_a_plan_find_each_cubes_slot_as_its_last_point():
     # cube 1's slot is point 1: 3 cm away (placed); cube 0's is point 3: 10 cm away; cube 2 took no part
     assert result["points_success"] == 1.0 and result["overall_success"] == 0.0
     assert result["max_distance"] == pytest.approx(0.1) and result["safety_rate"] == 0.75
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="named network namespaces need root")
+def test_the_named_namespace_holds_only_loopback_and_is_refused_otherwise():
+    import subprocess
+
+    from slim_core.runtime.netns import ensure_named_namespace
+
+    name = f"slim-test-{os.getpid()}"
+    try:
+        path = ensure_named_namespace(name)
+        assert path.exists() and ensure_named_namespace(name) == path  # a second terminal joins the same one
+        listed = subprocess.run(["ip", "-n", name, "-o", "link", "show"], capture_output=True, text=True, check=True).stdout
+        assert [line.split(":")[1].strip() for line in listed.splitlines()] == ["lo"] and "UP" in listed
+        # A veth pair with both ends inside (connected only to itself, left down) stands for any
+        # non-loopback interface: refused.
+        subprocess.run(["ip", "-n", name, "link", "add", "v0", "type", "veth", "peer", "name", "v1"], check=True)
+        with pytest.raises(RuntimeError, match=r"has interfaces \['lo', 'v0', 'v1'\]"):
+            ensure_named_namespace(name)
+    finally:
+        subprocess.run(["ip", "netns", "delete", name], capture_output=True)
+    for bad in ("", "a/b", ".hidden"):
+        with pytest.raises(RuntimeError, match="invalid network namespace name"):
+            ensure_named_namespace(bad)
