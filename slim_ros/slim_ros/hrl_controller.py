@@ -13,11 +13,9 @@ the node reports why on /diagnostics and refuses goals with that reason.
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
@@ -34,7 +32,7 @@ from slim_core.runtime.controller_loop import ControllerLoop
 from slim_core.runtime.goals import GoalRules, validate_goal
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
 from slim_core.runtime.validation import InvalidMessage, StampPolicy
-from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
 
@@ -82,13 +80,8 @@ class HrlControllerNode(Node):
         self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
         self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
         self.description = f"{controller}, task {task}, K = {steps}" + (f" ({self.unavailable})" if self.unavailable else "")
-        self._ready_timer = self.create_timer(0.02, self._report_ready)
-
-    def _report_ready(self) -> None:
-        """Say "ready" once the executor hears /slim/skill: a skill published before that would be lost."""
-        if self.pub_skill.get_subscription_count() > 0:
-            self._ready_timer.cancel()
-            self.get_logger().info(f"hrl_controller ready: {self.description}")
+        # "ready" once the executor hears /slim/skill: a skill published before that would be lost.
+        ready_when_matched(self, [self.pub_skill], f"hrl_controller ready: {self.description}")
 
     def _load_policy(self, path: str) -> SkillPolicy:
         resolved = Path(path) if path else default_policy_path()
@@ -155,14 +148,7 @@ class HrlControllerNode(Node):
             self.get_clock().now().nanoseconds, self.get_name(), _LEVEL.get(self.loop.state, m.OK), text, status)))
 
     def close(self) -> None:
-        if not self.goal_to_skill_s:
-            return
-        ms = np.asarray(self.goal_to_skill_s) * 1e3
-        summary = {"goal_to_skill_latency_ms_p50": float(np.percentile(ms, 50)), "goal_to_skill_latency_ms_p90": float(np.percentile(ms, 90)),
-                   "goal_to_skill_latency_ms_max": float(ms.max()), "goals": len(ms)}
-        if self.stats_path:
-            Path(self.stats_path).write_text(json.dumps(summary, indent=2))
-        self.get_logger().info("goal to skill: " + json.dumps(summary))
+        report_timings(self, "goal_to_skill_latency", self.goal_to_skill_s, "goals", self.stats_path, "goal to skill")
 
     def reject(self, reason: str) -> None:
         self.get_logger().error(reason)

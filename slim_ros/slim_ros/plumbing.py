@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import inspect
+import json
 import sys
 import time
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -101,6 +103,34 @@ class Reporter:
             self.node.get_logger().warning(message)
         stamp = self.node.get_clock().now().nanoseconds
         self.publisher.publish(to_msg(DiagnosticArray, m.node_status(stamp, self.node.get_name(), level, message)))
+
+
+def ready_when_matched(node: Node, endpoints: list, message: str) -> None:
+    """Log ``message`` (the "<node> ready" line launchers wait for) once every endpoint, a
+    publisher or a subscription, has a match: from then on nothing sent on them is lost."""
+    def matched(endpoint) -> bool:
+        count = endpoint.get_subscription_count if hasattr(endpoint, "get_subscription_count") else endpoint.get_publisher_count
+        return count() > 0
+
+    def check() -> None:
+        if all(matched(e) for e in endpoints):
+            timer.cancel()
+            node.get_logger().info(message)
+
+    timer = node.create_timer(0.02, check)
+
+
+def report_timings(node: Node, name: str, seconds: list[float], count_key: str, path: str, label: str) -> None:
+    """ms percentiles of ``seconds`` as ``{name}_ms_p50/_p90/_max`` (+ their count): logged, and
+    written as JSON to ``path`` when one is given (benchmarks read it on shutdown)."""
+    if not seconds:
+        return
+    ms = np.asarray(seconds) * 1e3
+    summary = {f"{name}_ms_p50": float(np.percentile(ms, 50)), f"{name}_ms_p90": float(np.percentile(ms, 90)),
+               f"{name}_ms_max": float(ms.max()), count_key: len(ms)}
+    if path:
+        Path(path).write_text(json.dumps(summary, indent=2))
+    node.get_logger().info(f"{label}: {json.dumps(summary)}")
 
 
 def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:

@@ -18,7 +18,7 @@ from rclpy.node import Node
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagWriter
 from slim_core.runtime.topics import GRAPH, LINKS, RECORDER
-from slim_ros.plumbing import qos, run
+from slim_ros.plumbing import qos, ready_when_matched, run
 
 RECORDED = tuple(link.topic.name for link in GRAPH if RECORDER in link.subscribers)
 # Topics of the observation -> command loop: `slim ros run` starts its clock once the recorder hears them.
@@ -43,7 +43,6 @@ class Recorder(Node):
             raise ValueError(f"cannot record {unknown}: not in the graph table ({', '.join(LINKS)})")
         path = Path(output_dir or f"runs/ros_bag_{datetime.now():%Y%m%d_%H%M%S}")
         self.writer = BagWriter(path)
-        self._path = path
         self._control_loop = []  # subscriptions that must be matched before the recorder is ready
         for name in names:
             msgtype = LINKS[name].topic.msgtype
@@ -54,13 +53,8 @@ class Recorder(Node):
         # Chunks are also closed on a timer, so a quiet graph still reaches the disk.
         self.create_timer(self.writer.flush_period_s, self.writer.flush)
         self.get_logger().info(f"recording {len(names)} topics to {path}")
-        self._ready_timer = self.create_timer(0.02, self._report_ready)
-
-    def _report_ready(self) -> None:
-        """Say "ready" once the control loop's publishers are matched: from then on nothing is missed."""
-        if all(sub.get_publisher_count() > 0 for sub in self._control_loop):
-            self._ready_timer.cancel()
-            self.get_logger().info(f"recorder ready: control-loop topics matched, recording to {self._path}")
+        # "ready" once the control loop's publishers are matched: from then on nothing is missed.
+        ready_when_matched(self, self._control_loop, f"recorder ready: control-loop topics matched, recording to {path}")
 
     def _writer_for(self, name: str, msgtype: str):
         def write(data: bytes) -> None:

@@ -6,12 +6,9 @@ observation, stamped with the time the observation arrived, to the safety monito
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 import torch
 from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
@@ -25,7 +22,7 @@ from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.validation import InvalidMessage
-from slim_ros.plumbing import Reporter, guarded, qos, run, to_msg
+from slim_ros.plumbing import Reporter, guarded, qos, report_timings, run, to_msg
 
 
 class SkillExecutorNode(Node):
@@ -91,14 +88,7 @@ class SkillExecutorNode(Node):
             self.inference_s.append(time.perf_counter() - began)
 
     def close(self) -> None:
-        if not self.inference_s:
-            return
-        ms = np.asarray(self.inference_s) * 1e3
-        summary = {"policy_inference_ms_p50": float(np.percentile(ms, 50)), "policy_inference_ms_p90": float(np.percentile(ms, 90)),
-                   "policy_inference_ms_max": float(ms.max()), "commands": len(ms)}
-        if self.stats_path:
-            Path(self.stats_path).write_text(json.dumps(summary, indent=2))
-        self.get_logger().info("inference (validate + policy + publish): " + json.dumps(summary))
+        report_timings(self, "policy_inference", self.inference_s, "commands", self.stats_path, "inference (validate + policy + publish)")
 
     def reject(self, reason: str) -> None:
         self.report(ERROR, reason)

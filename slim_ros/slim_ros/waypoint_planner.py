@@ -27,7 +27,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.goals import GoalRules, validate_arrangement, validate_path
 from slim_core.runtime.planner_loop import FAILED, PlannerLoop
 from slim_core.runtime.validation import StampPolicy
-from slim_ros.plumbing import qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import qos, ready_when_matched, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
 
@@ -63,13 +63,8 @@ class WaypointPlannerNode(Node):
         self.create_subscription(PoseArray, rec.OBJECT_POSES, self.on_cube_poses, qos(rec.OBJECT_POSES))
         self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
         self.description = f"{timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}"
-        self._ready_timer = self.create_timer(0.02, self._report_ready)
-
-    def _report_ready(self) -> None:
-        """Say "ready" once the controller hears /slim/goal: a goal published before that would be lost."""
-        if self.pub_goal.get_subscription_count() > 0:
-            self._ready_timer.cancel()
-            self.get_logger().info(f"waypoint_planner ready: {self.description}")
+        # "ready" once the controller hears /slim/goal: a goal published before that would be lost.
+        ready_when_matched(self, [self.pub_goal], f"waypoint_planner ready: {self.description}")
 
     # ------------------------------------------------------------------ callbacks
     def on_waypoints(self, msg: Path) -> None:
