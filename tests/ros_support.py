@@ -145,3 +145,18 @@ def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
     probe = Probe(context)
     executor.add_node(probe)
     return RosGraph(context, executor, nodes, probe)
+
+
+def policy_with_phi(path) -> str:
+    """An untrained skill policy file that carries a phi, so the zero-shot controller can run."""
+    import torch
+
+    from slim_core.layout import OBS
+    from slim_core.learning.networks import StatePhi
+    from slim_core.learning.policy import SkillPolicy
+
+    base = SkillPolicy.untrained(seed=0)
+    torch.manual_seed(0)
+    phi = StatePhi(torch.as_tensor(OBS.indices(list(base.config.skill_input))), base.config.phi_hidden)
+    SkillPolicy(base.actor, base.obs_norm, base.config, "untrained, with phi", phi).save(path)
+    return str(path)

@@ -97,16 +97,9 @@ def test_ctrl_c_exits_0_without_a_crash_report(ros_run):
 
 
 def test_slim_ros_follow_prints_the_runs_metrics_and_slim_analyze_of_its_bag_agrees(tmp_path):
-    import torch
+    from ros_support import policy_with_phi
 
-    from slim_core.layout import OBS
-    from slim_core.learning.networks import StatePhi
-    from slim_core.learning.policy import SkillPolicy
-
-    base = SkillPolicy.untrained(seed=0)  # with a phi, so the zero-shot controller runs
-    torch.manual_seed(0)
-    phi = StatePhi(torch.as_tensor(OBS.indices(list(base.config.skill_input))), base.config.phi_hidden)
-    SkillPolicy(base.actor, base.obs_norm, base.config, "untrained, with phi", phi).save(tmp_path / "policy.pt")
+    policy_with_phi(tmp_path / "policy.pt")
     bag = tmp_path / "bag"
     result = subprocess.run(
         [sys.executable, "-m", "slim_core.cli", "ros", "follow", "straight", "--json", "--policy", str(tmp_path / "policy.pt"),

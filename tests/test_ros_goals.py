@@ -14,7 +14,6 @@ import sys
 
 import numpy as np
 import pytest
-import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Path
@@ -22,27 +21,16 @@ from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray, Int64
 
 from slim_core.layout import OBS
-from slim_core.learning.networks import StatePhi
-from slim_core.learning.policy import SkillPolicy
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.graph import node_environment
 from slim_ros.plumbing import qos, to_msg
-from ros_support import start_graph
+from ros_support import policy_with_phi, start_graph
 
 pytestmark = pytest.mark.ros
 
 ROS_DEFAULT_QOS = QoSProfile(depth=10)  # reliable, volatile, keep last 10: `ros2 topic pub`'s publisher
 TIMEOUT_S = 0.5  # per waypoint, simulated: 10 control steps
-
-
-def policy_with_phi(path) -> str:
-    """An untrained skill policy that carries a phi, so the zero-shot controller can run."""
-    base = SkillPolicy.untrained(seed=0)
-    torch.manual_seed(0)
-    phi = StatePhi(torch.as_tensor(OBS.indices(list(base.config.skill_input))), base.config.phi_hidden)
-    SkillPolicy(base.actor, base.obs_norm, base.config, "untrained, with phi", phi).save(path)
-    return str(path)
 
 
 @pytest.fixture(scope="module")
