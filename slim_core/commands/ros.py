@@ -1,9 +1,11 @@
-"""``slim ros run``: the ROS 2 graph in one command where ``ros2 launch`` does not exist.
+"""``slim ros run|send|follow``: the ROS 2 graph where ``ros2 launch`` does not exist.
 
-Starts panda_sim, skill_executor and safety_monitor (and the recorder with ``--record``) as
-separate processes inside the named loopback-only network namespace ``slim`` (so that a
-second terminal can join it), with the installed params file; Ctrl-C or SIGTERM stops them
-cleanly and exits 0.
+``run`` starts panda_sim, skill_executor, safety_monitor, hrl_controller and waypoint_planner
+(and the recorder with ``--record``) as separate processes inside the named loopback-only
+network namespace ``slim``, with the installed params file; Ctrl-C or SIGTERM stops them
+cleanly and exits 0. ``send`` joins that namespace from a second terminal and publishes one
+goal-layer message; ``follow`` starts its own graph in a private namespace, follows one Table I
+row and prints the metrics computed from the recorded bag.
 """
 
 from __future__ import annotations
