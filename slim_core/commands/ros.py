@@ -37,7 +37,7 @@ def _add_netns(parser: argparse.ArgumentParser) -> None:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("ros", help="the ROS 2 skill runtime graph")
     commands = parser.add_subparsers(dest="ros_command", metavar="COMMAND")
-    run_parser = commands.add_parser("run", help="start sim + skill executor + safety monitor (ros2 launch stand-in)")
+    run_parser = commands.add_parser("run", help="start the graph: sim, executor, monitor, controller, planner (ros2 launch stand-in)")
     run_parser.add_argument("--skill", type=float, nargs=6, metavar="Z", help="skill vector z to run (normalized); default: wait for /slim/skill")
     run_parser.add_argument("--policy", default="", help="skill policy file for the executor and the controller (default: policies/slim/policy.pt)")
     run_parser.add_argument("--record", metavar="DIR", help="also record every graph topic to this new bag folder")
