@@ -40,54 +40,20 @@ def register_eval(kinds: argparse._SubParsersAction) -> None:
 
 
 def run_train_hrl(args: argparse.Namespace) -> int:
+    from slim_core.commands.learning import train_command
     from slim_core.control.hrl import GoalCollector, downstream_config
-    from slim_core.learning.config import parse_overrides
-    from slim_core.learning.runner import Budget, Trainer
 
-    try:
-        budget = Budget(args.steps, args.minutes)
-        overrides = parse_overrides(args.overrides)
-    except ValueError as error:
-        print(f"slim train-hrl: {error}", file=sys.stderr)
-        return 2
-    if args.resume is not None:
-        given = [flag for flag, value in (("--task", args.task), ("--skills", args.skills), ("--seed", args.seed), ("--out", args.out)) if value is not None]
-        given += ["--scratch"] if args.scratch else []
-        given += ["--set"] if overrides else []
-        if given:
-            print(f"slim train-hrl: --resume continues the run with its own configuration; drop {', '.join(given)}", file=sys.stderr)
-            return 2
-        if not (args.resume / "checkpoint.pt").is_file():
-            print(f"slim train-hrl: no checkpoint.pt in {args.resume}", file=sys.stderr)
-            return 2
-        trainer = Trainer.resume(args.resume, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=GoalCollector)
-    else:
+    def configure(overrides: dict):
         if args.task is None or (args.skills is None and not args.scratch):
-            print("slim train-hrl: give --task and either --skills POLICY (HRL) or --scratch (PPO from scratch)", file=sys.stderr)
-            return 2
+            raise ValueError("give --task and either --skills POLICY (HRL) or --scratch (PPO from scratch)")
         if args.skills is not None and not args.skills.is_file():
-            print(f"slim train-hrl: no skill policy file {args.skills}", file=sys.stderr)
-            return 2
-        seed = args.seed or 0
-        try:
-            config = downstream_config(args.task, args.skills, **overrides)
-            out = args.out or Path("runs") / f"{config.name}-seed{seed}"
-            if (out / "checkpoint.pt").exists():
-                print(f"slim train-hrl: {out} already holds a run; use --resume {out} or another --out", file=sys.stderr)
-                return 2
-            trainer = Trainer(config, out, seed=seed, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=GoalCollector)
-        except (ValueError, TypeError) as error:
-            print(f"slim train-hrl: {(str(error).splitlines() or ['bad configuration'])[0]}", file=sys.stderr)
-            return 2
-    try:
-        stats = trainer.train(budget, progress=not args.no_progress)
-    except KeyboardInterrupt:
-        print(f"\nslim train-hrl: interrupted at {trainer.env_steps} env steps; checkpoint {trainer.out_dir / 'checkpoint.pt'} (continue with --resume {trainer.out_dir})", file=sys.stderr)
-        return 130
-    print(f"{trainer.config.name}: {trainer.env_steps} env steps, {trainer.iteration} iterations, {trainer.wall_seconds / 60:.1f} min; checkpoint {trainer.out_dir / 'checkpoint.pt'}")
-    if stats:
-        print(json.dumps({k: round(v, 5) for k, v in stats.items()}))
-    return 0
+            raise ValueError(f"no skill policy file {args.skills}")
+        config = downstream_config(args.task, args.skills, **overrides)
+        return config, config.name
+
+    given = [flag for flag, value in (("--task", args.task), ("--skills", args.skills)) if value is not None]
+    given += ["--scratch"] if args.scratch else []
+    return train_command("slim train-hrl", args, given, configure, GoalCollector)
 
 
 def run_eval_hrl(args: argparse.Namespace) -> int:

@@ -61,46 +61,61 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from slim_core.learning.config import get_config, parse_overrides
+    from slim_core.learning.config import get_config
+    from slim_core.learning.runner import SkillCollector
+
+    def configure(overrides: dict):
+        if args.n_envs is not None:
+            overrides["n_envs"] = args.n_envs
+        name = args.config or "slim"
+        return get_config(name, **overrides), name
+
+    given = [flag for flag, value in (("--config", args.config), ("--n-envs", args.n_envs)) if value is not None]
+    return train_command("slim train", args, given, configure, SkillCollector)
+
+
+def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[str], configure, collector: type) -> int:
+    """The shared body of ``slim train`` and ``slim train-hrl``: budget and --set parsing, a new run
+    (``configure(overrides) -> (config, name)``) or ``--resume`` (which refuses ``resume_conflicts``,
+    --seed, --out and --set), training with a progress bar, Ctrl-C as one line and exit 130."""
+    from slim_core.learning.config import parse_overrides
     from slim_core.learning.runner import Budget, Trainer
 
     try:
         budget = Budget(args.steps, args.minutes)
         overrides = parse_overrides(args.overrides)
     except ValueError as error:
-        print(f"slim train: {error}", file=sys.stderr)
+        print(f"{prog}: {error}", file=sys.stderr)
         return 2
     if args.threads < 1:
-        print("slim train: --threads must be >= 1", file=sys.stderr)
+        print(f"{prog}: --threads must be >= 1", file=sys.stderr)
         return 2
-    if args.n_envs is not None:
-        overrides["n_envs"] = args.n_envs
     if args.resume is not None:
-        given = [flag for flag, value in (("--config", args.config), ("--seed", args.seed), ("--out", args.out)) if value is not None]
-        given += ["--n-envs/--set"] if overrides else []
+        given = resume_conflicts + [flag for flag, value in (("--seed", args.seed), ("--out", args.out)) if value is not None]
+        given += ["--set"] if overrides else []
         if given:
-            print(f"slim train: --resume continues the run with its own configuration and seed; drop {', '.join(given)}", file=sys.stderr)
+            print(f"{prog}: --resume continues the run with its own configuration and seed; drop {', '.join(given)}", file=sys.stderr)
             return 2
         if not (args.resume / "checkpoint.pt").is_file():
-            print(f"slim train: no checkpoint.pt in {args.resume}", file=sys.stderr)
+            print(f"{prog}: no checkpoint.pt in {args.resume}", file=sys.stderr)
             return 2
-        trainer = Trainer.resume(args.resume, threads=args.threads, checkpoint_every=args.checkpoint_every)
+        trainer = Trainer.resume(args.resume, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=collector)
     else:
-        name, seed = args.config or "slim", args.seed or 0
+        seed = args.seed or 0
         try:
-            config = get_config(name, **overrides)
+            config, name = configure(overrides)
+            out = args.out or Path("runs") / f"{name}-seed{seed}"
+            if (out / "checkpoint.pt").exists():
+                print(f"{prog}: {out} already holds a run; use --resume {out} or another --out", file=sys.stderr)
+                return 2
+            trainer = Trainer(config, out, seed=seed, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=collector)
         except (ValueError, TypeError) as error:
-            print(f"slim train: {error}", file=sys.stderr)
+            print(f"{prog}: {(str(error).splitlines() or ['bad configuration'])[0]}", file=sys.stderr)
             return 2
-        out = args.out or Path("runs") / f"{name}-seed{seed}"
-        if (out / "checkpoint.pt").exists():
-            print(f"slim train: {out} already holds a run; use --resume {out} or another --out", file=sys.stderr)
-            return 2
-        trainer = Trainer(config, out, seed=seed, threads=args.threads, checkpoint_every=args.checkpoint_every)
     try:
         stats = trainer.train(budget, progress=not args.no_progress)
     except KeyboardInterrupt:
-        print(f"\nslim train: interrupted at {trainer.env_steps} env steps; checkpoint {trainer.out_dir / 'checkpoint.pt'} (continue with --resume {trainer.out_dir})", file=sys.stderr)
+        print(f"\n{prog}: interrupted at {trainer.env_steps} env steps; checkpoint {trainer.out_dir / 'checkpoint.pt'} (continue with --resume {trainer.out_dir})", file=sys.stderr)
         return 130
     print(
         f"{trainer.config.name}: {trainer.env_steps} env steps, {trainer.iteration} iterations, "
