@@ -139,7 +139,10 @@ def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
     reads to decide whether to pass MessageInfo."""
 
     def failed(error: Exception) -> None:
-        on_failure(f"{getattr(callback, '__name__', 'callback')} failed: {type(error).__name__}: {error}")
+        try:
+            on_failure(f"{getattr(callback, '__name__', 'callback')} failed: {type(error).__name__}: {error}")
+        except Exception:  # noqa: BLE001 - the report itself failed (context going down): nothing left to tell
+            pass
 
     arity = len(inspect.signature(callback).parameters)
     if arity == 0:
