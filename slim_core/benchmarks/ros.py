@@ -140,7 +140,8 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     print(f"[2/5] real-time graph, priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
     realtime = _measure(root / "realtime", graph_nodes, skill, seconds, warmup, priority)
     print(f"[3/5] baseline (hold_responder), priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)
-    baseline = _measure(root / "baseline", ("panda_sim", "hold_responder"), {}, seconds, warmup, priority)
+    baseline = _measure(root / "baseline", ("panda_sim", "hold_responder"), {"panda_sim": {"command_source": "hold_responder"}},
+                        seconds, warmup, priority)
     print(f"[4/5] real-time graph, normal priority, {seconds:g} s ...", file=sys.stderr, flush=True)
     normal = _measure(root / "normal_priority", graph_nodes, skill, seconds, warmup)
     print(f"[5/5] unthrottled graph, {unthrottled_seconds:g} s ...", file=sys.stderr, flush=True)
