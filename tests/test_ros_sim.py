@@ -25,7 +25,10 @@ def graph():
     graph = start_graph({"panda_sim": {"publish_clock": True, "n_cubes": 3, "seed": 1, "real_time_factor": 4.0}})
     probe = graph.probe
     graph.clock, graph.joints, graph.cubes = [], [], []
-    probe.create_subscription(Clock, rec.CLOCK, graph.clock.append, qos(rec.CLOCK))
+    # /clock is best effort, depth 1; at 4x real time (80 steps/s) the probe keeps every tick in a deeper queue.
+    clock_qos = qos(rec.CLOCK)
+    clock_qos.depth = 100
+    probe.create_subscription(Clock, rec.CLOCK, graph.clock.append, clock_qos)
     probe.create_subscription(JointState, rec.JOINT_STATES, graph.joints.append, qos(rec.JOINT_STATES))
     probe.create_subscription(PoseArray, rec.OBJECT_POSES, graph.cubes.append, qos(rec.OBJECT_POSES))
     graph.spin_until(lambda: probe.pub_reset.get_subscription_count() >= 1, 10, "the simulator on /slim/reset")
