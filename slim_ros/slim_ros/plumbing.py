@@ -20,6 +20,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.recording.messages import fill_ros_message
+from slim_core.recording.messages import stamp_to_ns as stamp_ns  # one stamp conversion, re-exported for the nodes
 from slim_core.runtime.netns import require_confinement
 from slim_core.runtime.topics import LINKS
 from slim_core.runtime.validation import Publisher, StampPolicy, TrustedSource, validate_arm_command
@@ -47,10 +48,6 @@ def _bytes_levels(data: Mapping[str, Any]) -> Mapping[str, Any]:
     if "status" in data:
         data = dict(data, status=[dict(s, level=bytes([s["level"]])) for s in data["status"]])
     return data
-
-
-def stamp_ns(stamp: Any) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 def joy_to_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: StampPolicy) -> np.ndarray:
