@@ -75,3 +75,25 @@ def test_cli_train_hrl_eval_hrl_and_the_hrl_selector_plug_in(tmp_path, capsys):
     scratch = tmp_path / "ppo"
     assert main(["train-hrl", "--task", "orientation", "--scratch", "--steps", "32", "--threads", "1", "--out", str(scratch), "--no-progress", "--set=n_envs=4", "--set=rollout_steps=8", "--set=minibatches=2", "--set=phi_minibatches=2"]) == 0
     assert main(["eval", "hrl", str(scratch), "--task", "orientation", "--goals", "2", "--seeds", "1"]) == 0
+
+
+def test_downstream_curve_averages_seeds_on_one_step_grid_and_draws(tmp_path):
+    from slim_core.learning.curves import plot_downstream, success_curve
+
+    for seed, rates in (("a", [0.0, 0.2, 0.4, 0.6]), ("b", [0.0, 0.0, 0.2, 0.2])):
+        run = tmp_path / seed
+        run.mkdir()
+        rows = "\n".join(f"{1000 * (i + 1)},{r}" for i, r in enumerate(rates))
+        (run / "metrics.csv").write_text("env_steps,charts/success_rate\n" + rows + "\n")
+    steps, mean, std = success_curve([tmp_path / "a", tmp_path / "b"], points=4, window=1)
+    np.testing.assert_allclose(steps, [1000, 2000, 3000, 4000])
+    np.testing.assert_allclose(mean, [0.0, 0.1, 0.3, 0.4])  # (a + b) / 2 per step
+    np.testing.assert_allclose(std, [0.0, 0.1, 0.1, 0.2])
+    _, smooth, _ = success_curve([tmp_path / "a"], points=4, window=2)
+    np.testing.assert_allclose(smooth, [0.0, 0.1, 0.3, 0.5])  # trailing mean of 2
+    out = plot_downstream({"hrl": [tmp_path / "a", tmp_path / "b"]}, {"zero-shot": 0.08}, tmp_path / "fig.png")
+    assert out.stat().st_size > 10_000
+    with pytest.raises(ValueError, match="success_rate"):
+        (tmp_path / "c").mkdir()
+        (tmp_path / "c" / "metrics.csv").write_text("env_steps,rewards/reach\n1,2\n")
+        success_curve([tmp_path / "c"])

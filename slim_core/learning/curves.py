@@ -73,3 +73,52 @@ def plot_training_curves(run_dir: str | Path, out: str | Path | None = None) -> 
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def success_curve(run_dirs: list[str | Path], points: int = 50, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Training success rate (``charts/success_rate``, a moving mean over ``window`` iterations)
+    of several seeds on one env-step grid (up to the shortest run): (steps, mean, std over seeds)."""
+    curves = []
+    for run_dir in run_dirs:
+        metrics = read_metrics(Path(run_dir) / "metrics.csv")
+        if "charts/success_rate" not in metrics:
+            raise ValueError(f"{run_dir}: no charts/success_rate (not a slim train-hrl run)")
+        steps, success = metrics["env_steps"], metrics["charts/success_rate"]
+        logged = ~np.isnan(success)
+        steps, success = steps[logged], success[logged]
+        # Trailing mean over the last `window` logged iterations (fewer at the start): no edge dip.
+        total = np.concatenate([[0.0], np.cumsum(success)])
+        first = np.maximum(0, np.arange(1, len(success) + 1) - window)
+        curves.append((steps, (total[1:] - total[first]) / (np.arange(1, len(success) + 1) - first)))
+    end = min(c[0][-1] for c in curves)
+    grid = np.linspace(min(c[0][0] for c in curves), end, points)
+    values = np.stack([np.interp(grid, s, v) for s, v in curves])
+    return grid, values.mean(axis=0), values.std(axis=0)
+
+
+def plot_downstream(groups: dict[str, list[str | Path]], baselines: dict[str, float], out: str | Path, title: str = "") -> Path:
+    """The paper's Fig. "downstream": success rate against env steps, one line per group (mean over
+    its seeds, shaded +- std), each baseline (e.g. the zero-shot selector) as a horizontal line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), constrained_layout=True)
+    for label, runs in groups.items():
+        steps, mean, std = success_curve(runs)
+        line = ax.plot(steps, mean, label=f"{label} ({len(runs)} seed{'s' if len(runs) > 1 else ''})")[0]
+        ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    for label, value in baselines.items():
+        ax.axhline(value, linestyle="--", color="grey", label=label)
+    ax.set_xlabel("low-level env steps")
+    ax.set_ylabel("success rate (training episodes)")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title(title or "downstream task: success rate against env steps", fontsize=10)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
