@@ -20,7 +20,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
@@ -32,7 +32,7 @@ from slim_core.runtime.controller_loop import ControllerLoop
 from slim_core.runtime.goals import GoalRules, validate_goal
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
 from slim_core.runtime.validation import InvalidMessage, StampPolicy
-from slim_ros.plumbing import qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
+from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
 
@@ -40,8 +40,7 @@ _LEVEL = {FAILED: m.WARN}
 class HrlControllerNode(Node):
     def __init__(self, **node_options) -> None:
         super().__init__("hrl_controller", **node_options)
-        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
-            name, default, ParameterDescriptor(description=text, **kw)).value
+        declare = parameter_declarer(self)
         controller = declare("controller", "zero_shot", "zero_shot (z from phi) or hrl (the trained high-level policy)")
         hrl_policy_path = declare("hrl_policy_path", "", "high-level policy file for controller hrl")
         policy_path = declare("policy_path", "", "skill policy file; empty = the shipped policies/slim/policy.pt")

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from geometry_msgs.msg import PoseArray, PoseStamped
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Joy
@@ -27,7 +27,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, RateLimit, StampPolicy, validate_reset_seed
 from slim_core.world.world import PandaWorld, WorldConfig
-from slim_ros.plumbing import Reporter, SourceCheck, joy_to_action, guarded, qos, run, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, to_msg
 
 
 class PandaSim(Node):
@@ -69,9 +69,7 @@ class PandaSim(Node):
         self.get_logger().info(f"panda_sim ready: {config.control_hz:g} Hz control, {mode}, {config.n_cubes} cube(s)")
 
     def _declare_parameters(self) -> dict:
-        def declare(name, default, description, **ranges):
-            return self.declare_parameter(name, default, ParameterDescriptor(description=description, **ranges)).value
-
+        declare = parameter_declarer(self)
         return {
             "control_hz": declare("control_hz", 20.0, "control steps per simulated second",
                                   floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]),

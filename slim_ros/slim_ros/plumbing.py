@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -48,6 +49,16 @@ def _bytes_levels(data: Mapping[str, Any]) -> Mapping[str, Any]:
     if "status" in data:
         data = dict(data, status=[dict(s, level=bytes([s["level"]])) for s in data["status"]])
     return data
+
+
+def parameter_declarer(node: Node) -> Callable[..., Any]:
+    """``declare(name, default, description, **descriptor_fields) -> value``: one parameter of
+    ``node`` declared up front with its descriptor (ranges, read-only, ...); every node uses it."""
+
+    def declare(name: str, default: Any, description: str, **fields: Any) -> Any:
+        return node.declare_parameter(name, default, ParameterDescriptor(description=description, **fields)).value
+
+    return declare
 
 
 def joy_to_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: StampPolicy) -> np.ndarray:

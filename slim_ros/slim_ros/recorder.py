@@ -12,13 +12,12 @@ import sys
 from datetime import datetime
 from pathlib import Path
 
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagWriter
 from slim_core.runtime.topics import GRAPH, LINKS, RECORDER
-from slim_ros.plumbing import qos, ready_when_matched, run
+from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, run
 
 RECORDED = tuple(link.topic.name for link in GRAPH if RECORDER in link.subscribers)
 # Topics of the observation -> command loop: `slim ros run` starts its clock once the recorder hears them.
@@ -34,8 +33,7 @@ def message_class(msgtype: str) -> type:
 class Recorder(Node):
     def __init__(self, **node_options) -> None:
         super().__init__("recorder", **node_options)
-        declare = lambda name, default, text: self.declare_parameter(  # noqa: E731
-            name, default, ParameterDescriptor(description=text)).value
+        declare = parameter_declarer(self)
         output_dir = declare("output_dir", "", "bag folder to create; empty = runs/ros_bag_<date-time>")
         names = declare("topics", list(RECORDED), "topics to record (from the graph table)")
         unknown = sorted(set(names) - set(LINKS))

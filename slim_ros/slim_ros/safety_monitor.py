@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Float64MultiArray
@@ -21,7 +21,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
 from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, validate_observation
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import Reporter, SourceCheck, joy_to_action, guarded, qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, stamp_ns, to_msg
 
 DECISION_STATUS = "safety_monitor/decision"
 _LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
@@ -30,8 +30,7 @@ _LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
 class SafetyMonitorNode(Node):
     def __init__(self, **node_options) -> None:
         super().__init__("safety_monitor", **node_options)
-        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
-            name, default, ParameterDescriptor(description=text, **kw)).value
+        declare = parameter_declarer(self)
         control_hz = declare("control_hz", 20.0, "control rate of the world (prediction horizon, hold rate)",
                              floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
         timeout_s = declare("command_timeout_s", 0.25, "hold the arm after this long without a command",

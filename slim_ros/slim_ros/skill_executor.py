@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import torch
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import IntegerRange
 from rclpy.node import Node
 from sensor_msgs.msg import Joy
 from std_msgs.msg import Float64MultiArray
@@ -22,14 +22,13 @@ from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.validation import InvalidMessage
-from slim_ros.plumbing import Reporter, guarded, qos, report_timings, run, to_msg
+from slim_ros.plumbing import Reporter, guarded, parameter_declarer, qos, report_timings, run, to_msg
 
 
 class SkillExecutorNode(Node):
     def __init__(self, **node_options) -> None:
         super().__init__("skill_executor", **node_options)
-        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
-            name, default, ParameterDescriptor(description=text, **kw)).value
+        declare = parameter_declarer(self)
         policy_path = declare("policy_path", "", "skill policy file; empty = the shipped policies/slim/policy.pt")
         initial_skill = declare("initial_skill", [0.0], "skill z to start with (6 values); [0.0] = wait for /slim/skill",
                                 dynamic_typing=True)  # accept [1, 0, 0, 0, 0, 0] (integers) as well

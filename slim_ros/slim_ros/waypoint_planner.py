@@ -17,7 +17,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Path
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange
 from rclpy.node import Node
 from std_msgs.msg import Int64
 
@@ -27,7 +27,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.goals import GoalRules, validate_arrangement, validate_path
 from slim_core.runtime.planner_loop import FAILED, PlannerLoop
 from slim_core.runtime.validation import StampPolicy
-from slim_ros.plumbing import qos, ready_when_matched, run, stamp_ns, to_msg
+from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
 
@@ -35,8 +35,7 @@ _LEVEL = {FAILED: m.WARN}
 class WaypointPlannerNode(Node):
     def __init__(self, **node_options) -> None:
         super().__init__("waypoint_planner", **node_options)
-        declare = lambda name, default, text, **kw: self.declare_parameter(  # noqa: E731
-            name, default, ParameterDescriptor(description=text, **kw)).value
+        declare = parameter_declarer(self)
         control_hz = declare("control_hz", 20.0, "control rate of the world: the planner judges one step per cube-poses message",
                              floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
         timeout_s = declare("waypoint_timeout_s", 5.0, "simulated seconds per waypoint before it counts as missed",
