@@ -85,15 +85,18 @@ class TaskStep:
     reward: np.ndarray
     reached: np.ndarray
     distance: np.ndarray
-    unsafe: np.ndarray
-    """(N,) bool: some low-level state of this decision broke one of the paper's five constraints"""
     unsafe_states: np.ndarray
-    """(N,) int: how many of its low-level states did (the safety rate counts states)"""
+    """(N,) int: how many of its low-level states broke one of the paper's five constraints (the safety rate counts states)"""
     states: np.ndarray
     """(N,) int: low-level states that belong to this decision's episode"""
     object_off_table: np.ndarray
     terminated: np.ndarray
     truncated: np.ndarray
+
+    @property
+    def unsafe(self) -> np.ndarray:
+        """(N,) bool: some low-level state of this decision broke one of the paper's five constraints."""
+        return self.unsafe_states > 0
 
 
 class GoalTask:
@@ -163,7 +166,7 @@ class GoalTask:
             self.goals = self.goals.copy()
             self.goals[new_goal] = self.sampler.sample(self.rng, int(new_goal.sum()))
         self.obs = obs
-        return TaskStep(obs, final_obs, final_condition, reward, reached, after, unsafe_states > 0, unsafe_states, states, off_table, terminated, truncated)
+        return TaskStep(obs, final_obs, final_condition, reward, reached, after, unsafe_states, states, off_table, terminated, truncated)
 
 
 class GoalCollector:
