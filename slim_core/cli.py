@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # Each module defines register(subparsers) adding its commands; each command sets
@@ -44,5 +45,22 @@ def main(argv: list[str] | None = None) -> int:
     return int(args.run(args) or 0)
 
 
+INTERRUPTED = 130
+"""exit status of a command stopped by Ctrl-C (128 + SIGINT), as shells report it"""
+
+
+def run() -> None:
+    """The ``slim`` console command: ``main()``'s code becomes the process's exit status."""
+    code = main()
+    if code == INTERRUPTED:
+        # CPython re-raises SIGINT at exit when a KeyboardInterrupt once escaped code run through
+        # PyRun_* (C extensions do), even though the command then caught it: the status would read
+        # "killed by SIGINT" instead of 130. The command has already closed its files.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

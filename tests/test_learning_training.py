@@ -154,6 +154,16 @@ def test_cli_train_set_overrides_and_resume_conflicts(tmp_path, capsys):
     assert load_checkpoint(run)["env_steps"] == 1024
 
 
+def test_set_parses_numeric_tuples_as_numbers():
+    from slim_core.learning.config import parse_overrides
+
+    assert parse_overrides(["advantage_weights=1,3,1"]) == {"advantage_weights": (1.0, 3.0, 1.0)}
+    assert parse_overrides(["advantage_weights=[1, 0.5, 2]"]) == {"advantage_weights": (1.0, 0.5, 2.0)}
+    assert parse_overrides(["phi_hidden=128,128"]) == {"phi_hidden": (128, 128)}
+    with pytest.raises(ValueError, match="list of floats"):
+        parse_overrides(["advantage_weights=1,x,1"])
+
+
 def test_eval_skills_never_writes_into_the_shipped_policy_folder_by_default(tmp_path):
     from slim_core.commands.learning import default_eval_dir
 

@@ -4,10 +4,12 @@ Its own module, with no heavy imports in the pytest process that starts the chil
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 
 def test_demo_ctrl_c_prints_one_line_and_exits_130(tmp_path):
@@ -28,3 +30,17 @@ def test_demo_ctrl_c_prints_one_line_and_exits_130(tmp_path):
     from slim_core.recording.bag import BagReader
 
     assert not BagReader(out / "bag").truncated  # closed on the way out: readable as it is
+
+
+def test_an_interrupted_command_exits_130_even_when_cpython_saw_the_interrupt_cross_c_code(tmp_path):
+    # A KeyboardInterrupt that escapes code run by PyRun_* (as C extensions run it) arms CPython to
+    # re-raise SIGINT at exit: `python -m` then died of SIGINT (-2) after the command had returned 130.
+    (tmp_path / "interrupted_command.py").write_text(
+        "import ctypes\n"
+        "from slim_core import cli\n"
+        "ctypes.pythonapi.PyRun_SimpleString(b'raise KeyboardInterrupt')\n"
+        "cli.main = lambda: cli.INTERRUPTED\n"
+        "cli.run()\n")
+    done = subprocess.run([sys.executable, "-m", "interrupted_command"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=60, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert done.returncode == 130, done.stderr

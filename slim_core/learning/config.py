@@ -218,8 +218,12 @@ def parse_overrides(assignments: list[str]) -> dict:
             value = text
         if str(types[key]).startswith("tuple"):
             value = tuple(value) if isinstance(value, list) else tuple(v.strip() for v in str(value).split(",") if v.strip())
-            if "int" in str(types[key]):
-                value = tuple(int(v) for v in value)
+            element = next((t for t in (int, float) if t.__name__ in str(types[key])), None)
+            if element is not None:
+                try:
+                    value = tuple(element(v) for v in value)
+                except ValueError:
+                    raise ValueError(f"--set {assignment!r}: {key} takes a list of {element.__name__}s") from None
         elif types[key] == "float" and isinstance(value, (int, float)) and not isinstance(value, bool):
             value = float(value)
         elif types[key] in ("int", "float", "bool") and type(value).__name__ != types[key]:
