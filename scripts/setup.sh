@@ -27,5 +27,5 @@ fi
 echo "setup: installing slim and its dependencies into .venv (a few minutes the first time)"
 .venv/bin/python -m pip install --quiet --upgrade pip
 .venv/bin/python -m pip install --quiet torch==2.13.0
-.venv/bin/python -m pip install --quiet -e '.[ros,dev]'
+.venv/bin/python -m pip install --quiet -e '.[ros,dev,sweep]'  # sweep: Ray, so the slim sweep test runs
 echo "$want" > "$stamp"

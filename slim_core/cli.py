@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "slim_core.commands.learning",
     "slim_core.commands.hrl",
     "slim_core.commands.plot",
+    "slim_core.commands.sweep",
     "slim_core.commands.recording",
     "slim_core.commands.ros",
 )

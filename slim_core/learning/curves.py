@@ -6,6 +6,9 @@ fraction of safe states (``charts/safety_rate``) and periodic evaluations (``eva
 coverage). Cells a row left empty (a key logged only in some iterations) are skipped; a panel
 of returns or rewards whose curves differ in scale by more than 50x gets a symlog axis, so
 small terms stay visible.
+
+Also the paper's comparison figures: the downstream success curves (``slim plot-downstream``)
+and the "Coverage and Safety" violins of a sweep (``slim sweep``).
 """
 
 from __future__ import annotations
@@ -117,6 +120,38 @@ def plot_downstream(groups: dict[str, list[str | Path]], baselines: dict[str, fl
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title or "downstream task: success rate against env steps", fontsize=10)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def plot_coverage_safety(values: dict[str, dict[str, list[float]]], out: str | Path, title: str = "") -> Path:
+    """The paper's Fig. "Coverage and Safety": per variant, a violin of its coverage values and one
+    of its safety ratios (``values[variant]["coverage"]``, ``["safety_ratio"]``), each value a dot.
+    A variant whose values are all equal gets dots only (a kernel density of one value is undefined)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(values)
+    fig, axes = plt.subplots(1, 2, figsize=(max(7.0, 1.3 * len(names) + 3), 4.2), constrained_layout=True)
+    panels = (("coverage", "Coverage", "cells covered (of 125)"), ("safety_ratio", "Safety", "ratio of safe states"))
+    jitter = np.random.default_rng(0)  # fixed: the same data draws the same figure
+    for ax, (key, panel_title, ylabel) in zip(axes, panels):
+        for x, name in enumerate(names, start=1):
+            data = np.asarray(values[name][key], dtype=float)
+            if np.ptp(data) > 0:
+                parts = ax.violinplot(data, positions=[x], showmeans=True, widths=0.8)
+                for body in parts["bodies"]:
+                    body.set_alpha(0.35)
+            ax.scatter(x + jitter.uniform(-0.08, 0.08, len(data)), data, s=12, color="black", zorder=3)
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right")
+        ax.set(title=panel_title, ylabel=ylabel, xlim=(0.4, len(names) + 0.6))
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle(title or "Coverage and Safety", fontsize=10)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
