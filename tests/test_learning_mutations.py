@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from slim_core.layout import OBS
+from slim_core.learning.advantages import generalized_advantages
 from slim_core.learning.algorithm import MultiCriticPPO
 from slim_core.learning.config import get_config
 from slim_core.learning.runner import Trainer
@@ -125,3 +126,22 @@ def test_metrics_csv_has_a_column_for_every_key_ever_logged(tmp_path):
     resumed.close()
     with open(tmp_path / "metrics.csv", newline="") as f:
         assert [r["rewards/reach"] for r in csv.DictReader(f)] == ["1.0", "2.0", "", "4.0"]
+
+
+def test_critic_targets_value_every_successor_it_reuses_exactly(tmp_path):
+    """critic_targets evaluates V(s', z') only where the successor is not the next row's input;
+    its targets must equal those of evaluating V on every successor (episode ends and skill
+    switches both occur in this rollout)."""
+    trainer, _ = _trainer_recording_final_obs(tmp_path, skill_segment_steps=2)
+    trainer.collect()
+    r, algo = trainer.rollout, trainer.algorithm
+    rewards = algo.reward_terms(r)
+    advantages, returns, _ = algo.critic_targets(r, rewards)
+    obs_n, next_obs_n = algo.obs_norm(r.obs), algo.obs_norm(r.next_obs)
+    assert r.dones[:-1].any() and ((r.skills[1:] != r.skills[:-1]).any(-1) & ~r.dones[:-1].bool()).any()
+    for name, (reward, terminal) in algo.critic_rewards(rewards).items():
+        critic = algo.critics[name]
+        with torch.no_grad():
+            expected, _ = generalized_advantages(reward, critic.value(obs_n, r.skills), critic.value(next_obs_n, r.next_skills),
+                                                 r.terminated, r.dones, algo.config.gamma, algo.config.gae_lambda, terminal)
+        torch.testing.assert_close(advantages[name], expected)

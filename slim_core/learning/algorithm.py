@@ -137,12 +137,21 @@ class MultiCriticPPO:
         self, rollout: Rollout, rewards: dict[str, torch.Tensor]
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], dict[str, float]]:
         """Lines 5-8: per critic, V_i(s, z), V_i(s', z'), GAE advantages and returns (T, N)."""
-        obs_n, next_obs_n = self.obs_norm(rollout.obs), self.obs_norm(rollout.next_obs)
+        obs_n = self.obs_norm(rollout.obs)
+        # Within an episode and a skill segment the successor (s_{t+1}, z_{t+1}) is row t+1's own
+        # input, so V is evaluated once per distinct input: on every row, plus the successors that
+        # differ (the last row, episode ends, skill changes).
+        successor_is_next_row = torch.zeros(rollout.obs.shape[:2], dtype=torch.bool)
+        successor_is_next_row[:-1] = (rollout.next_obs[:-1] == rollout.obs[1:]).all(-1) & (rollout.next_skills[:-1] == rollout.skills[1:]).all(-1)
+        other = ~successor_is_next_row
+        other_next_obs_n, other_next_skills = self.obs_norm(rollout.next_obs[other]), rollout.next_skills[other]
         advantages, returns, stats = {}, {}, {}
         for name, (reward, terminal) in self.critic_rewards(rewards).items():
             critic = self.critics[name]
             values = critic.value(obs_n, rollout.skills)
-            next_values = critic.value(next_obs_n, rollout.next_skills)
+            next_values = torch.empty_like(values)
+            next_values[:-1] = values[1:]
+            next_values[other] = critic.value(other_next_obs_n, other_next_skills)
             advantages[name], returns[name] = generalized_advantages(
                 reward, values, next_values, rollout.terminated, rollout.dones, self.config.gamma, self.config.gae_lambda, terminal
             )
