@@ -192,6 +192,12 @@ def run_on_ray(
                 failed += 1
                 on_finished(trial, None, (str(error).strip().splitlines() or [type(error).__name__])[-1])
         return failed
+    except KeyboardInterrupt:
+        # Cancelling raises KeyboardInterrupt inside each running trial, whose Trainer then saves its checkpoint.
+        for ref in running:
+            ray.cancel(ref)
+        ray.wait(list(running), num_returns=len(running), timeout=120)
+        raise
     finally:
         ray.shutdown()
 
