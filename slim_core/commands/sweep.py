@@ -58,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
                 raise ValueError("give --steps (the env-step budget of every trial), or --report-only DIR")
             if args.threads < 1 or (args.cpus is not None and args.cpus < args.threads):
                 raise ValueError("--threads must be >= 1 and --cpus at least --threads")
+            if args.cpus is not None and args.address is not None:
+                raise ValueError("--cpus sizes the local Ray instance; a cluster given by --address brings its own CPUs")
             variants = tuple(v.strip() for v in args.variants.split(",") if v.strip())
             spec = SweepSpec(variants, args.seeds, args.steps, tuple(args.overrides), args.eval_seeds, args.eval_skills, args.eval_steps)
             out = args.out
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     failed = 0
     if args.report_only is None:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "sweep.json").write_text(spec.to_json())
+        spec.save(out)
         try:
             failed = _train(spec, out, finished, pending, args)
         except (RayMissing, ConnectionError) as error:
@@ -77,7 +79,11 @@ def run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print(f"\n{PROG}: interrupted; finished trials are kept, the others resume from their checkpoints when the same command runs again", file=sys.stderr)
             return 130
-    results = write_report(spec, out)
+    try:
+        results = write_report(spec, out)
+    except ValueError as error:  # a trial folder holding another configuration's checkpoint
+        print(f"{PROG}: {error}", file=sys.stderr)
+        return 2
     print((out / "results.md").read_text(), end="")
     print(f"{out / 'results.json'}  {results.get('figure', '(no figure: no finished trial)')}")
     return 1 if failed else 0
@@ -88,7 +94,7 @@ def _train(spec: SweepSpec, out: Path, finished: dict[Trial, dict], pending: lis
     from slim_core.learning.sweep import run_on_ray
 
     total = len(spec.trials())
-    where = f"Ray at {args.address}" if args.address else f"a local Ray instance on 127.0.0.1 ({args.cpus or 'all'} CPUs)"
+    where = f"Ray at {args.address}" if args.address else f"a local Ray instance on 127.0.0.1 ({f'--cpus {args.cpus}' if args.cpus else 'all CPUs'})"
     print(f"{PROG}: {total} trials ({len(spec.variants)} variants x {len(spec.seeds)} seed{'s' if len(spec.seeds) > 1 else ''}) at {spec.steps:,} env steps each, in {out}; "
           f"{len(finished)} finished, {len(pending)} to run" + (f" on {where}, {args.threads} thread(s) per trial" if pending else ""))
     for trial, record in finished.items():

@@ -95,6 +95,11 @@ class SweepSpec:
     def from_json(cls, text: str) -> "SweepSpec":
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(text).items()})
 
+    def save(self, out: Path) -> Path:
+        path = Path(out) / SPEC_FILE
+        path.write_text(self.to_json())
+        return path
+
     @classmethod
     def load(cls, out: Path) -> "SweepSpec":
         path = Path(out) / SPEC_FILE
