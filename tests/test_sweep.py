@@ -135,13 +135,15 @@ def test_a_sweep_on_ray_trains_evaluates_reports_skips_and_resumes(tmp_path, cap
     assert "slim-seed0: finished earlier (512 env steps), skipped" in capsys.readouterr().out
     assert checkpoint.stat().st_mtime_ns == before
 
-    # A trial without its evaluation is pending; a checkpoint of another configuration is refused.
+    # Other --set over finished trials is refused (their numbers are another configuration's).
+    assert main([*argv, "--set", "entropy_coef=0.01"]) == 2
+    assert "slim-seed0 holds a run of another configuration" in capsys.readouterr().err
+
+    # A trial without its evaluation (stopped before it) is pending again.
     spec = SweepSpec.load(out)
     (out / "sasd-seed0" / "sweep-eval.json").unlink()
     finished, pending = plan(spec, out)
     assert list(finished) == [Trial("slim", 0)] and pending == [Trial("sasd", 0)]
-    with pytest.raises(ValueError, match="another configuration"):
-        plan(dataclasses.replace(spec, overrides=("n_envs=16",)), out)
 
     # --report-only redraws from the finished trials and names the unfinished one.
     (out / "coverage_safety.png").unlink()

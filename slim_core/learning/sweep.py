@@ -115,23 +115,24 @@ def _evaluated_as_asked(record: dict, spec: SweepSpec) -> bool:
 
 
 def plan(spec: SweepSpec, out: Path) -> tuple[dict[Trial, dict], list[Trial]]:
-    """Split the trials into finished ones (their evaluation records) and pending ones. A pending
-    trial with a checkpoint resumes; one written by another configuration is refused."""
+    """Split the trials into finished ones (their evaluation records) and pending ones (a pending
+    trial with a checkpoint resumes from it). A trial folder whose checkpoint another
+    configuration or seed wrote is refused, finished or not: its numbers would not be this sweep's."""
     from slim_core.learning.checkpoint import load_checkpoint
 
     finished: dict[Trial, dict] = {}
     pending: list[Trial] = []
     for trial in spec.trials():
         run_dir = Path(out) / trial.name
-        record_path = run_dir / EVAL_FILE
-        if record_path.is_file() and _evaluated_as_asked(record := json.loads(record_path.read_text()), spec):
-            finished[trial] = record
-            continue
         if (run_dir / "checkpoint.pt").is_file():
             state = load_checkpoint(run_dir)
             if TrainConfig.from_json(state["config"]) != spec.config(trial.variant) or int(state["seed"]) != trial.seed:
                 raise ValueError(f"{run_dir} holds a run of another configuration or seed (other --set?); use another --out or remove it")
-        pending.append(trial)
+        record_path = run_dir / EVAL_FILE
+        if record_path.is_file() and _evaluated_as_asked(record := json.loads(record_path.read_text()), spec):
+            finished[trial] = record
+        else:
+            pending.append(trial)
     return finished, pending
 
 
