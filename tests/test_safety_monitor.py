@@ -9,8 +9,9 @@ import pytest
 from slim_core.layout import OBS
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.skills import sample_skills
-from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, MonitorConfig, SafetyMonitor, hold_action
+from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, MonitorConfig, PostureDrift, SafetyMonitor, hold_action
 from slim_core.safety import SafetyConfig, indicator
+from slim_core.world.model import JOINT_LOWER
 from slim_core.world.world import PandaWorld, WorldConfig
 
 CONFIG = WorldConfig(episode_steps=1000, terminate_on_object_off_table=False)
@@ -133,3 +134,54 @@ def test_the_twin_starts_from_the_observed_state_with_its_velocities():
     np.testing.assert_allclose(twin.observe(), world.observe(), atol=1e-12)
     action = np.array([[0.5, -0.5, 0.2, 0.0, 0.3, 0.0, 1.0]])
     np.testing.assert_allclose(twin.step(action).obs[0, OBS["ee_pos"]], world.step(action).obs[0, OBS["ee_pos"]], atol=1e-5)
+
+
+# States of `slim bench safety`'s "-ry x1" sequence from start 1 (steps 77 and 83), where the
+# monitor let the arm reach a pose whose hold creeps the elbow (joint 4) into its lower limit:
+# the posture term turns the wrist back toward the ready pose and the elbow folds on while the tool stands.
+ELBOW_CREEP = np.array([
+    0.09702310562992925, -1.6973338239613571, -0.05951611863565915, -3.0087372949399147, 0.9876392766634171,
+    3.037539677637485, -0.17262802018141138, 0.07999970449381115, 0.1459322947091289, -0.0013430631351598833,
+    0.031989780050277195, 0.07209513566326911, 0.22294923735757696, 0.2030554715847675, -0.24354304364082077,
+    -6.335252620590248e-06, 0.4688747246619817, -0.0015285778849986789, 0.024927597829905307,
+    1.4417052890905327e-10, 0.9951169007371797, -0.09870336299858531, -1.1810872808635664e-11,
+    0.23424164944102718, -0.04890856191398464, 0.6404400672080048, 0.0969246314825325, -0.6295711925774279,
+    -0.0351505387265576, -0.7700715349341534, -3.459512737480572e-11, -1.894644726190821e-10,
+    -2.1483002733536495e-16, 4.620142241860507e-09, -8.4361054862365e-10, -2.8256449404098114e-16,
+    -0.024666953932881645, -0.008371558107708926, 0.04797364070025521, 0.01013506765937719,
+    -0.19662446319172872, -0.025233858423555196,
+])
+ELBOW_CREEP_AT_REST = np.array([
+    0.32661906930865, -1.6882578481139976, -0.03483982190439686, -2.993593109156207, 1.283403080689427,
+    3.287592719244276, -0.5209292903053783, 0.07999987593616639, 0.006102212032602887, -0.006920910106829656,
+    -0.007647490091681562, -0.017542958289201535, -0.07348903555352823, 0.009648262857651819,
+    0.06337125068553359, 2.2649873348558263e-06, 0.46887472465185576, -0.0015285779404532057,
+    0.024927597829905276, 1.3897324538191468e-10, 0.9951169007371797, -0.09870336299858548,
+    -1.1385909568150001e-11, 0.2341288190109036, -0.050152317345017725, 0.6376189751236697,
+    0.09132122454049246, -0.5929093184139721, -0.0353548577486055, -0.7992928175080012,
+    -3.291823846929493e-11, -1.8027476876009035e-10, 6.378212555767555e-16, 3.7196049915827877e-09,
+    -6.792012958157957e-10, -3.2764313097282695e-17, 2.6210757776768748e-05, -0.00019123215547458804,
+    -0.0005391517654005426, -0.0008279133255604046, -0.000991534759589031, -0.0020282891278751193,
+])
+
+
+def test_a_command_whose_hold_creeps_into_a_joint_limit_is_refused(monitor):
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    world.set_observed_state(np.arange(1), ELBOW_CREEP[None])
+    spin = np.array([0, 0, 0, 0, -1.0, 0, -1.0])  # the sequence's command, held
+    entered, kinds = run_monitored(world, monitor, lambda obs: spin[None], 20)
+    # Before, the depths predicted past the twin's last step (settling, posture drift) did not count
+    # for a state inside the limits: the arm entered the elbow's limit at step 11.
+    assert entered == 0
+    assert kinds[CLAMP] + kinds[REPLACE] == 20
+
+
+def test_the_posture_drift_follows_a_held_arm_into_its_elbow_limit():
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    world.set_observed_state(np.arange(1), ELBOW_CREEP_AT_REST[None])
+    elbow_margin = lambda q: q[..., 3] - JOINT_LOWER[3]  # noqa: E731
+    held = np.array([OBS.get(world.step(hold_action(False)[None]).obs[0], "joint_pos") for _ in range(40)])
+    assert elbow_margin(held).min() < SafetyConfig().joint_margin  # the real hold fires I(s)
+    drift = PostureDrift(world.model, CONFIG.gains).path(OBS.get(ELBOW_CREEP_AT_REST, "joint_pos")[None])[0]
+    # The predicted path goes at least as deep (the real elbow is stopped by its hard limit).
+    assert elbow_margin(drift).min() <= elbow_margin(held).min()

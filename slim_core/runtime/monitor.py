@@ -36,12 +36,15 @@ import numpy as np
 from slim_core.layout import ACTION_DIM, ARM, GRIPPER, OBS, OBS_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, SelfCollisionChecker
 from slim_core.world import model as panda
+from slim_core.world.osc import OscGains
 from slim_core.world.world import PandaWorld, WorldConfig
 
 FORWARD, CLAMP, REPLACE = "forward", "clamp", "replace"
 # Constraints with a depth (how far a state is inside the tightened limit): outside one
 # already, a trajectory counts as safe for it when it goes no deeper.
 POSITION_CONSTRAINTS = ("joint_position", "workspace", "self_collision")
+# Constraints without one: a trajectory that fires one is unsafe, wherever the state is now.
+SPEED_CONSTRAINTS = ("joint_velocity", "ee_velocity")
 # A joint this close to its tightened margin (rad) may be turned away from it by a recovery command.
 _NEAR_LIMIT_RAD = 0.1
 # Growth of a violation depth below this is rounding, not motion (m or rad).
@@ -122,44 +125,62 @@ class Trajectories:
 class PostureDrift:
     """Where the controller's null-space posture term carries a braked arm whose tool holds still.
 
-    The OSC pulls the joints toward ``READY_POSE`` in the null space of the tool Jacobian J, so
-    over the next seconds a held arm moves, to first order, along q + s N (q_ready - q) with
-    N = I - J^+ J, s from 0 to 1 (J^+ damped least squares). ``path`` samples that drift."""
+    The OSC (``slim_core.world.osc``) pulls the joints toward ``READY_POSE`` through the
+    dynamically consistent null-space projector N = I - Jbar J, Jbar = M^-1 J^T Lambda, so a held
+    arm follows, over the next seconds, the flow dq/ds = N(q) (q_ready - q). N depends on q and
+    on the mass matrix M: the path bends, and a straight line from q (or the Euclidean projector)
+    can miss where it goes, e.g. an elbow that creeps into its limit while the wrist unwinds.
+    ``path`` integrates the flow (Euler steps of ``STEP``, J and M recomputed at every point) up
+    to s = ``STEP * STEPS``, where it has nearly converged (the offset decays like e^-s)."""
 
-    DAMPING = 1e-2  # of the least-squares inverse: keeps N bounded near singular poses
-    FRACTIONS = np.array([0.25, 0.5, 0.75, 1.0])
+    STEP = 0.25
+    STEPS = 16
+    CONVERGED_RAD = 1e-4  # an Euler step smaller than this: the arm has settled, the path stands still
 
-    def __init__(self, model: mujoco.MjModel) -> None:
+    def __init__(self, model: mujoco.MjModel, gains: OscGains) -> None:
         self._model, self._data = model, mujoco.MjData(model)
+        self._damping = gains.singularity_damping * np.eye(6)  # the controller's, on J M^-1 J^T
         joint = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
         arm = [joint(name) for name in panda.ARM_JOINTS]
         self._arm_qpos, self._arm_dof = model.jnt_qposadr[arm], model.jnt_dofadr[arm]
         self._finger_qpos = model.jnt_qposadr[[joint(name) for name in panda.FINGER_JOINTS]]
         self._tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
         self._jac = np.zeros((6, model.nv))
+        self._mass = np.zeros((model.nv, model.nv))
 
-    def jacobian(self, q: np.ndarray) -> np.ndarray:
-        """(6, 7) tool-centre-point Jacobian (linear; angular, world frame) at arm angles + opening (8,)."""
-        d = self._data
+    def linearize(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arm angles + opening (8,) -> the (6, 7) tool-centre-point Jacobian (linear; angular, world
+        frame) and the (7, 7) arm block of the mass matrix."""
+        m, d = self._model, self._data
         d.qpos[self._arm_qpos], d.qpos[self._finger_qpos] = q[:7], q[7] / 2
-        mujoco.mj_kinematics(self._model, d)
-        mujoco.mj_comPos(self._model, d)
-        mujoco.mj_jacSite(self._model, d, self._jac[:3], self._jac[3:], self._tcp)
-        return self._jac[:, self._arm_dof].copy()
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_crb(m, d)
+        mujoco.mj_fullM(m, d, self._mass)
+        mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)
+        return self._jac[:, self._arm_dof].copy(), self._mass[np.ix_(self._arm_dof, self._arm_dof)]
 
     def path(self, joint_pos: np.ndarray) -> np.ndarray:
-        """(K, 8) arm angles + gripper opening -> (K, len(FRACTIONS), 8) along the drift."""
-        out = np.repeat(joint_pos[:, None, :], len(self.FRACTIONS), axis=1)
+        """(K, 8) arm angles + gripper opening -> (K, STEPS, 8): the flow at s = STEP, 2 STEP, ..."""
+        out = np.repeat(joint_pos[:, None, :], self.STEPS, axis=1)
         for k, q in enumerate(joint_pos):
-            jac = self.jacobian(q)
-            pinv = jac.T @ np.linalg.inv(jac @ jac.T + self.DAMPING**2 * np.eye(6))
-            drift = (np.eye(7) - pinv @ jac) @ (panda.READY_POSE - q[:7])
-            out[k, :, :7] += self.FRACTIONS[:, None] * drift
+            q = q.copy()
+            for step in range(self.STEPS):
+                jac, mass = self.linearize(q)
+                minv_jt = np.linalg.solve(mass, jac.T)
+                jbar = minv_jt @ np.linalg.inv(jac @ minv_jt + self._damping)
+                move = self.STEP * (np.eye(7) - jbar @ jac) @ (panda.READY_POSE - q[:7])
+                q[:7] += move
+                out[k, step:] = q
+                if np.abs(move).max() < self.CONVERGED_RAD:
+                    break
         return out
 
 
 class BrakingPredictor:
     """A twin of the world that plays K candidate commands forward, each followed by holds."""
+
+    CLEARANCE_EVERY = 4  # points of the posture drift's path between clearance checks
 
     def __init__(self, config: WorldConfig, n_candidates: int, monitor: MonitorConfig) -> None:
         # The twin never ends an episode by itself, and judges with the tightened thresholds.
@@ -169,7 +190,7 @@ class BrakingPredictor:
         self.monitor = monitor
         self._rows = np.arange(n_candidates)
         self._self_collision = SelfCollisionChecker(self.world.model)
-        self._drift = PostureDrift(self.world.model)
+        self._drift = PostureDrift(self.world.model, config.gains)
 
     def pose_mismatch(self, obs: np.ndarray) -> float:
         """How far the tool pose in ``obs`` (42,) is from the forward kinematics of its joints."""
@@ -180,7 +201,10 @@ class BrakingPredictor:
                    float(min(np.linalg.norm(quat - kquat), np.linalg.norm(quat + kquat))))
 
     def rollout(self, obs: np.ndarray, actions: np.ndarray) -> Trajectories:
-        """obs (42,), actions (K, 7) -> what each trajectory ran into."""
+        """obs (42,), actions (K, 7) -> what each trajectory ran into.
+
+        A trajectory that fires a speed limit or goes non-finite is unsafe whatever else it does:
+        it is not looked at further, and the rollout ends early once every one is."""
         world, cfg = self.world, self.monitor
         world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0))
         holds = np.zeros_like(actions)
@@ -193,27 +217,34 @@ class BrakingPredictor:
             finite = np.all(np.isfinite(result.obs), axis=1)
             for name in CONSTRAINTS:
                 fired[name] |= result.constraints[name] | ~finite
-            self._deepen(depth, result.obs, finite)
-            moving = ~finite | self._moving(result.obs)
+            open_ = ~np.logical_or.reduce([fired[name] for name in SPEED_CONSTRAINTS])
+            if not open_.any():
+                return Trajectories(fired, depth, np.zeros(len(actions), dtype=bool))
+            self._deepen(depth, result.obs, open_)
+            moving = self._moving(result.obs)
             # Judged once every trajectory has braked or already fired: a fired one stays unsafe.
             if step >= cfg.min_brake_steps and not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
                 break
             step_actions = holds
-        settled = self._settled(result.obs)
-        self._deepen(depth, settled, finite)
-        fired["self_collision"] |= self._self_collision(OBS.get(settled, "joint_pos"))
-        # Then the posture term's slow drift, with the tool held: joint limits and self-collision along it.
-        path = self._drift.path(np.where(finite[:, None], OBS.get(result.obs, "joint_pos"), 0.0))  # (K, S, 8)
-        drifted = np.repeat(result.obs[:, None, :], path.shape[1], axis=1)
+        self._deepen(depth, self._settled(result.obs), open_)
+        # Then the posture term's drift with the tool held: joint limits all along it, robot geoms
+        # apart at every CLEARANCE_EVERY-th point (the clearance margin covers the stretch between).
+        rows = np.flatnonzero(open_)
+        path = self._drift.path(OBS.get(result.obs[rows], "joint_pos"))  # (R, S, 8)
+        drifted = np.repeat(result.obs[rows, None, :], path.shape[1], axis=1)
         OBS.get(drifted, "joint_pos")[:] = path
-        for s in range(path.shape[1]):
-            self._deepen(depth, drifted[:, s], finite)
-        fired["self_collision"] |= self._self_collision(path.reshape(-1, path.shape[2])).reshape(path.shape[:2]).any(axis=1)
+        joints = self.world.safety.position_depth(drifted)["joint_position"].max(axis=1)
+        sampled = path[:, self.CLEARANCE_EVERY - 1 :: self.CLEARANCE_EVERY]
+        margin = cfg.clearance_m
+        clearance = self._self_collision.clearance(sampled.reshape(-1, sampled.shape[2]), margin).reshape(sampled.shape[:2])
+        depth["joint_position"][rows] = np.maximum(depth["joint_position"][rows], joints)
+        depth["self_collision"][rows] = np.maximum(depth["self_collision"][rows], margin - clearance.min(axis=1))
         return Trajectories(fired, depth, moving & ~np.logical_or.reduce(list(fired.values())))
 
-    def _deepen(self, depth: dict[str, np.ndarray], obs: np.ndarray, finite: np.ndarray) -> None:
-        for name, d in self.depth(obs).items():
-            depth[name] = np.maximum(depth[name], np.where(finite, d, np.inf))
+    def _deepen(self, depth: dict[str, np.ndarray], obs: np.ndarray, rows: np.ndarray) -> None:
+        """Raise ``depth`` to the (K, 42) states' depths in the (K,) bool ``rows`` (the others are unsafe anyway)."""
+        for name, d in self.depth(obs[rows]).items():
+            depth[name][rows] = np.maximum(depth[name][rows], d)
 
     def depth(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         """(K, 42) -> {constraint: (K,)} how far inside each tightened position limit the states are."""
@@ -355,7 +386,8 @@ class SafetyMonitor:
         away = np.zeros(7)
         away[joint] = 1.0 if low[joint] < high[joint] else -1.0
         cfg = self._world_config
-        arm = self._requested._drift.jacobian(q) @ away / np.r_[[cfg.max_delta_pos] * 3, [cfg.max_delta_rot] * 3]
+        jac, _ = self._requested._drift.linearize(q)
+        arm = jac @ away / np.r_[[cfg.max_delta_pos] * 3, [cfg.max_delta_rot] * 3]
         arm /= max(np.abs(arm).max(), 1e-12)
         candidates = np.repeat(hold_action(close_gripper)[None], len(self.scales), axis=0)
         candidates[:, ARM] = self.scales[::-1, None] * arm  # smallest first
@@ -372,10 +404,11 @@ class SafetyMonitor:
             return everything, {name: everything for name in (*CONSTRAINTS, "braking")}
         fired = dict(paths.fired, braking=paths.unbraked)
         for name in POSITION_CONSTRAINTS:
-            if observed.depth[name] > 0:  # already outside: only going deeper is unsafe
-                fired[name] = paths.depth[name] > observed.depth[name] + _DEPTH_TOLERANCE
-            elif name == "self_collision":  # the twin's sensor sees contact; the clearance is the tightened limit
-                fired[name] = fired[name] | (paths.depth[name] > _DEPTH_TOLERANCE)
+            # The depth covers the settling and the posture drift after the last twin step too.
+            deeper = paths.depth[name] > observed.depth[name] + _DEPTH_TOLERANCE
+            # Already outside: only going deeper is unsafe. Inside: any depth is, and so is what the
+            # twin's own indicator fired (its contact sensor, for self-collision).
+            fired[name] = deeper if observed.depth[name] > 0 else fired[name] | deeper
         return np.logical_or.reduce(list(fired.values())), fired
 
     @staticmethod
