@@ -143,6 +143,7 @@ class SelfCollisionChecker:
         capped at ``up_to`` (farther is not measured)."""
         if not hasattr(self, "_pairs"):
             self._pairs = self.pairs()
+            self._bound = self._model.geom_rbound[self._pairs].sum(axis=1)
         joint_pos = np.atleast_2d(joint_pos)
         result = np.full(len(joint_pos), float(up_to))
         m, d = self._model, self._data
@@ -150,7 +151,9 @@ class SelfCollisionChecker:
             d.qpos[self._arm_qpos] = row[:7]
             d.qpos[self._finger_qpos] = row[7] / 2
             mujoco.mj_kinematics(m, d)
-            for a, b in self._pairs:
+            # Pairs whose bounding spheres are up_to apart are at least that far: not measured (most are).
+            gap = np.linalg.norm(d.geom_xpos[self._pairs[:, 0]] - d.geom_xpos[self._pairs[:, 1]], axis=1) - self._bound
+            for a, b in self._pairs[gap < up_to]:
                 result[i] = min(result[i], mujoco.mj_geomDistance(m, d, int(a), int(b), up_to, None))
         return result
 

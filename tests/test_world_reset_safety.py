@@ -1,5 +1,6 @@
 """Reset distribution and the safety indicator."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -111,3 +112,18 @@ def test_self_collision_is_detected_in_the_world_and_from_joint_angles(start_obs
 def test_bad_safety_config_is_rejected():
     with pytest.raises(ValueError, match="workspace"):
         SafetyConfig(workspace_low=(1, 0, 0), workspace_high=(0, 1, 1))
+
+
+def test_clearance_is_the_smallest_distance_between_robot_geoms_that_may_collide(start_obs):
+    _, world = start_obs
+    checker = SelfCollisionChecker(world.model)
+    m, d = world.model, mujoco.MjData(world.model)
+    poses = np.append(panda.READY_POSE, 0.04) + np.random.default_rng(0).normal(0, 0.6, (20, 8)) * np.r_[[1] * 7, 0]
+    up_to = 0.05
+    clearances = checker.clearance(poses, up_to)
+    assert np.sum(clearances < up_to) >= 3  # some poses bring links within reach of each other
+    for q, clearance in zip(poses, clearances):
+        d.qpos[checker._arm_qpos], d.qpos[checker._finger_qpos] = q[:7], q[7] / 2
+        mujoco.mj_kinematics(m, d)
+        every_pair = min(mujoco.mj_geomDistance(m, d, int(a), int(b), up_to, None) for a, b in checker.pairs())
+        assert clearance == pytest.approx(every_pair, abs=1e-12)

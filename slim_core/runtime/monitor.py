@@ -162,18 +162,18 @@ class PostureDrift:
 
     def path(self, joint_pos: np.ndarray) -> np.ndarray:
         """(K, 8) arm angles + gripper opening -> (K, STEPS, 8): the flow at s = STEP, 2 STEP, ..."""
-        out = np.repeat(joint_pos[:, None, :], self.STEPS, axis=1)
-        for k, q in enumerate(joint_pos):
-            q = q.copy()
-            for step in range(self.STEPS):
-                jac, mass = self.linearize(q)
-                minv_jt = np.linalg.solve(mass, jac.T)
-                jbar = minv_jt @ np.linalg.inv(jac @ minv_jt + self._damping)
-                move = self.STEP * (np.eye(7) - jbar @ jac) @ (panda.READY_POSE - q[:7])
-                q[:7] += move
-                out[k, step:] = q
-                if np.abs(move).max() < self.CONVERGED_RAD:
-                    break
+        q = np.array(joint_pos, dtype=np.float64)
+        out = np.empty((len(q), self.STEPS, q.shape[1]))
+        for step in range(self.STEPS):
+            jac, mass = (np.array(m) for m in zip(*(self.linearize(row) for row in q)))  # (K, 6, 7), (K, 7, 7)
+            minv_jt = np.linalg.solve(mass, jac.transpose(0, 2, 1))
+            jbar = minv_jt @ np.linalg.inv(jac @ minv_jt + self._damping)
+            offset = panda.READY_POSE - q[:, :7]
+            move = self.STEP * (offset - np.einsum("kij,kj->ki", jbar @ jac, offset))  # STEP N (q_ready - q)
+            q[:, :7] += move
+            out[:, step:] = q[:, None]
+            if np.abs(move).max() < self.CONVERGED_RAD:
+                break
         return out
 
 
