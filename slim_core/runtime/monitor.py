@@ -117,7 +117,8 @@ class Trajectories:
     fired: dict[str, np.ndarray]
     """constraint -> (K,) bool: fired (tightened) in some state of the trajectory."""
     depth: dict[str, np.ndarray]
-    """position constraint -> (K,) deepest violation along the trajectory (m or rad)."""
+    """position constraint -> (K,) deepest violation along the trajectory, its settling and its
+    posture drift (m or rad; left at 0 once a trajectory fired a speed limit: it is unsafe anyway)."""
     unbraked: np.ndarray
     """(K,) bool: no constraint fired, but the arm was still moving after ``max_brake_steps`` holds."""
 
