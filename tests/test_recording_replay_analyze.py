@@ -166,10 +166,15 @@ def test_events_log_skill_switches_goals_and_ros_diagnostics(waypoint_run, tmp_p
         bag.add_topic(T.DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray")
         status = {"level": 2, "name": "safety_monitor", "message": "command held: workspace", "hardware_id": "", "values": []}
         bag.write(T.DIAGNOSTICS, {"header": {"stamp": {"sec": 0, "nanosec": 50_000_000}, "frame_id": ""}, "status": [status]}, 50_000_000)
+        bag.add_topic(T.EPISODE, "std_msgs/msg/Int64")
+        for stamp, episode in ((0, 4), (60_000_000, 5)):  # the episode in progress when recording began, then a reset
+            bag.write(T.EPISODE, {"data": episode}, stamp)
     rec = rerun_view.open_recording(tmp_path / "ros.rrd")
     rerun_view.replay(BagReader(tmp_path / "ros"), rec)
     rerun_view.finish_recording(rec)
-    assert "safety_monitor: command held: workspace" in rrd_events(tmp_path / "ros.rrd")
+    events = rrd_events(tmp_path / "ros.rrd")
+    assert "safety_monitor: command held: workspace" in events
+    assert [e for e in events if "episode" in e] == ["world reset: episode 5"]
 
 
 def test_several_cubes_are_recorded_and_shown(tmp_path: Path) -> None:

@@ -91,9 +91,23 @@ def test_planner_loop_ends_reached_or_failed():
     loop.follow(POINTS[:1])
     loop.step(np.array([[0.3, 0.2, 0.025]]))
     assert loop.state == FAILED and "missed points [0]" in loop.status()["reason"]
-    loop.follow(POINTS[:1])
-    loop.world_reset()
-    assert loop.state == FAILED and "reset" in loop.status()["reason"]
+
+
+def test_planner_loop_fails_a_running_plan_when_the_episode_changes():
+    loop = PlannerLoop(PlannerConfig(steps_per_point=5))
+    loop.world_episode(3)  # the first number heard (the simulator's current one) is no reset
+    loop.follow(POINTS)
+    loop.world_episode(3)  # heard again (a late joiner's copy): no change
+    assert loop.state == ACTIVE
+    loop.step(POINTS[0][None])
+    loop.world_episode(4)
+    assert loop.state == FAILED and loop.goal is None
+    assert loop.status()["reason"] == "the world was reset during the plan (episode 4)"
+    assert loop.status()["points_reached"] == 1  # what was done before the reset stands
+    loop.world_episode(5)  # no plan running: nothing to fail
+    assert loop.state == FAILED and "episode 4" in loop.status()["reason"]
+    loop.follow(POINTS)  # a new plan on the new world runs
+    assert loop.state == ACTIVE
 
 
 class ConstantSelector:

@@ -165,6 +165,22 @@ def test_sim_loop_applies_each_command_once_then_holds(world):
     assert summary["steps"] == 2 and summary["sim_realtime_factor"] == pytest.approx(2 * 0.05 / 0.05)
 
 
+def test_sim_loop_counts_every_reset_its_own_and_commanded():
+    loop = SimLoop(PandaWorld(WorldConfig(episode_steps=2), n_envs=1, seed=0, n_threads=1))
+    opening = lambda: OBS.get(loop.obs, "joint_pos")[-1]  # noqa: E731 (finger sum, m)
+    assert loop.episode == 0
+    loop.submit(np.array([0.0, 0, 0, 0, 0, 0, 1.0]), 0.0)  # close the gripper
+    loop.step(0.0)
+    loop.step(0.05)  # a hold (still closing), then the time limit: the world reset itself inside the step
+    assert loop.episode == 1
+    fresh = opening()
+    loop.step(0.10)  # a hold in the new episode keeps the gripper open, as the episode began
+    assert opening() == pytest.approx(fresh, abs=1e-3)
+    loop.reset(seed=3)
+    assert loop.episode == 2
+    assert loop.total_steps == 3  # the simulated clock runs on
+
+
 # ---------------------------------------------------------------- plumbing
 @pytest.mark.ros
 def test_this_suite_runs_confined():

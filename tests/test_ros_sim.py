@@ -1,10 +1,13 @@
-"""panda_sim on its own: /clock in simulated time, reset with a seed, several cubes."""
+"""panda_sim on its own (and the waypoint_planner listening): /clock in simulated time, reset
+with a seed, several cubes, every reset on /slim/episode failing a running plan."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
+from nav_msgs.msg import Path
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64
@@ -14,15 +17,20 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import SIM_CLOCK_START_NS
 from slim_core.world.world import PandaWorld, WorldConfig
-from slim_ros.plumbing import qos, stamp_ns
+from slim_ros.plumbing import qos, stamp_ns, to_msg
 from ros_support import start_graph
 
 pytestmark = pytest.mark.ros
 
+EPISODE_STEPS = 40
+
 
 @pytest.fixture(scope="module")
 def graph():
-    graph = start_graph({"panda_sim": {"publish_clock": True, "n_cubes": 3, "seed": 1, "real_time_factor": 4.0}})
+    # 40-step episodes: at 4x real time the world resets itself every half second.
+    graph = start_graph({"panda_sim": {"publish_clock": True, "n_cubes": 3, "seed": 1, "real_time_factor": 4.0,
+                                       "episode_steps": EPISODE_STEPS},
+                         "waypoint_planner": {"waypoint_timeout_s": 3600.0}})
     probe = graph.probe
     graph.clock, graph.joints, graph.cubes = [], [], []
     # /clock is best effort, depth 1; at 4x real time (80 steps/s) the probe keeps every tick in a deeper queue.
@@ -67,3 +75,27 @@ def test_several_cubes_come_as_a_pose_array(graph):
     np.testing.assert_allclose(np.linalg.norm(quats, axis=1), 1.0, atol=1e-9)
     heights = np.array([p.position.z for p in poses.poses])
     assert np.all(heights > 0.0) and np.all(heights < 0.1)  # resting on the table (5 cm cubes)
+
+
+def test_every_reset_is_counted_on_the_episode_topic_and_fails_a_running_plan(graph):
+    probe, sim = graph.probe, graph.nodes["panda_sim"]
+    episodes, status = [], []
+    # Joining late: the transient-local topic hands over the episode in progress at once.
+    probe.create_subscription(Int64, rec.EPISODE, lambda msg: episodes.append(msg.data), qos(rec.EPISODE))
+    probe.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, status.append, qos(rec.PLANNER_STATUS))
+    graph.spin_until(lambda: episodes, 5, "the current episode")
+    assert episodes[0] == sim.loop.episode or episodes[0] == sim.loop.episode - 1  # one may have begun since
+    values = lambda: {v.key: v.value for v in status[-1].status[0].values}  # noqa: E731
+
+    # The world's own reset (time limit; nobody publishes /slim/reset here) during a plan: counted,
+    # and the plan fails with the reason.
+    far = [[0.3, 0.2, 0.025], [0.7, -0.2, 0.025]]  # out of reach: the plan runs until something ends it
+    waypoints = probe.create_publisher(Path, rec.WAYPOINTS, qos(rec.WAYPOINTS))
+    graph.spin_until(lambda: waypoints.get_subscription_count() > 0, 5, "the planner on /slim/waypoints")
+    waypoints.publish(to_msg(Path, m.path(0, np.array(far))))
+    graph.spin_until(lambda: status and values()["state"] == "active", 5, "the plan to start")
+    before = episodes[-1]
+    graph.spin_until(lambda: episodes[-1] > before, 5, "the world's own reset")
+    graph.spin_until(lambda: values()["state"] == "failed", 5, "the plan to fail")
+    assert status[-1].status[0].message == f"failed: the world was reset during the plan (episode {before + 1})"
+    assert np.all(np.diff(episodes) == 1)  # every reset once, in order

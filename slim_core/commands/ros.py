@@ -178,7 +178,7 @@ def follow(args: argparse.Namespace) -> int:
 
     policy = {"policy_path": args.policy}
     overrides = {
-        "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 2**31 - 1,
+        "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 0,
                       "n_cubes": N_CUBES if arrangement else 1},
         "skill_executor": policy,
         "hrl_controller": {**policy, "steps_per_selection": args.steps_per_selection},

@@ -98,13 +98,11 @@ class Row:
         return {"name": self.name, "kind": self.kind, **metrics.table_row(self.runs)}
 
 
-_NO_TIME_LIMIT = 10**9  # steps: the planner's budgets end the runs, not the world
-
-
 def _world(n_cubes: int, n_envs: int, config: Table1Config):
-    from slim_core.world import PandaWorld, WorldConfig
+    from slim_core.world.world import NO_TIME_LIMIT, PandaWorld, WorldConfig
 
-    world_config = WorldConfig(n_cubes=n_cubes, episode_steps=_NO_TIME_LIMIT, terminate_on_object_off_table=False)
+    # The planner's budgets end the runs, not the world.
+    world_config = WorldConfig(n_cubes=n_cubes, episode_steps=NO_TIME_LIMIT, terminate_on_object_off_table=False)
     return PandaWorld(world_config, n_envs=n_envs, seed=config.seed, n_threads=config.threads)
 
 

@@ -115,6 +115,7 @@ class RerunLogger:
         self._trajectories: dict[str, list[np.ndarray]] = {"ee": [], "cube": []}
         self._goal: np.ndarray | None = None
         self._planner_state: str | None = None
+        self._episode: int | None = None
         self._goal_reached = False
         self._unsafe = False
         self._log_scene()
@@ -233,10 +234,13 @@ class RerunLogger:
                                                               colors=[[255, 215, 0, 40]], fill_mode="solid"))
         self.event(f"trajectory of {len(points)} waypoints")
 
-    def world_reset(self, seed: int) -> None:
-        """The world was reset: the trajectories end here (no line joins two episodes)."""
-        self._flush_trajectories()
-        self.event(f"world reset (seed {seed})")
+    def log_episode(self, episode: int) -> None:
+        """The simulator's episode counter: a change is a world reset (its own time limit, a cube
+        off the table, or commanded), where the trajectories end (no line joins two episodes)."""
+        if self._episode is not None and episode != self._episode:
+            self._flush_trajectories()
+            self.event(f"world reset: episode {episode}")
+        self._episode = episode
 
     def log_planner_state(self, state: str, text: str) -> None:
         self.rec.log("planner/state", rr.Scalars(float(PLANNER_STATES.index(state)) if state in PLANNER_STATES else np.nan))
@@ -343,7 +347,8 @@ _HANDLERS = {
     T.DIAGNOSTICS: lambda lg, m, _: _diagnostics(lg, m),
     T.PLAN: lambda lg, m, _: lg.log_waypoints(np.array([messages.point_to_array(p.pose.position) for p in m.poses])),
     T.PLANNER_STATUS: lambda lg, m, _: _planner_status(lg, m),
-    T.RESET: lambda lg, m, _: lg.world_reset(int(m.data)),
+    T.RESET: lambda lg, m, _: lg.event(f"reset requested (seed {int(m.data)})"),
+    T.EPISODE: lambda lg, m, _: lg.log_episode(int(m.data)),
 }
 
 

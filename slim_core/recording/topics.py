@@ -30,6 +30,9 @@ ARM_COMMAND_REQUEST = "/slim/arm_command_request"
 DIAGNOSTICS = "/diagnostics"
 # std_msgs/Int64 seed; negative = continue the world's own random stream.
 RESET = "/slim/reset"
+# std_msgs/Int64: the simulator's episode counter, so every world reset is visible, the world's
+# own (time limit, a cube off the table) as much as a commanded one.
+EPISODE = "/slim/episode"
 # The goal layer (waypoint_planner -> hrl_controller): a target arrangement of several cubes,
 # the cube the skills act on, and each node's state (diagnostic_msgs, like /slim/safety).
 ARRANGEMENT = "/slim/arrangement"
@@ -108,6 +111,10 @@ RUNTIME_TOPICS: dict[str, Topic] = {
               "rejected input (the reason), command-timeout holds"),
         Topic(RESET, "std_msgs/msg/Int64", _STREAM, "on demand", "user",
               "reset the world with this seed (< 0: next seed of its stream)"),
+        # Transient local, depth 1: a node that joins late still learns the current episode.
+        Topic(EPISODE, "std_msgs/msg/Int64", Qos(durability="transient_local", depth=1), "on start and after each reset",
+              "panda_sim", "episodes since the simulator started: 0, then +1 at every reset (its own: time limit, "
+              "a cube off the table; or /slim/reset), published before the new episode's first state"),
         Topic(ARRANGEMENT, "geometry_msgs/msg/PoseArray", _INPUT, "on demand", "user",
               "target arrangement, frame world: one slot per cube, bottom-up; the planner assigns the cubes"),
         Topic(ACTIVE_CUBE, "std_msgs/msg/Int64", _INPUT, "on change", "waypoint_planner / user",

@@ -9,7 +9,7 @@ positions; the node publishes ``goal`` and ``active_cube`` whenever they change 
   active   following a plan
   reached  the plan is done and every point was reached
   failed   the plan is done with missed points, stopped at a miss (``stop_on_miss``), or the
-           world was reset under it
+           world was reset under it (the simulator's episode counter changed: ``episode``)
 
 A new plan replaces the running one at once (preemption); ``cancel`` drops it.
 """
@@ -35,6 +35,8 @@ class PlannerLoop:
         """counts the plans started, so a recording tells a preempted plan from the next."""
         self.pursued: int | None = None
         """the point judged at the last step (None when that step was not part of an active plan)."""
+        self.episode: int | None = None
+        """the simulator's episode counter as last heard (None before the first)."""
 
     # ------------------------------------------------------------------ plans
     def follow(self, points: np.ndarray) -> None:
@@ -57,10 +59,13 @@ class PlannerLoop:
     def cancel(self, reason: str = "cancelled") -> None:
         self.planner, self.state, self.reason, self.pursued = None, IDLE, reason, None
 
-    def world_reset(self) -> None:
-        """The world was reset: a running plan's points refer to cubes that moved."""
-        if self.state == ACTIVE:
-            self.state, self.reason = FAILED, "the world was reset during the plan"
+    def world_episode(self, episode: int) -> None:
+        """The simulator's episode counter. A change means the world was reset (on its own or
+        commanded): a running plan's points refer to cubes that jumped, so it fails."""
+        changed = self.episode is not None and episode != self.episode
+        self.episode = episode
+        if changed and self.state == ACTIVE:
+            self.state, self.reason = FAILED, f"the world was reset during the plan (episode {episode})"
 
     # ------------------------------------------------------------------ stepping
     def step(self, cube_positions: np.ndarray) -> None:

@@ -121,6 +121,8 @@ class SimLoop:
         self._pending: np.ndarray | None = None
         self._close_gripper = False
         self.total_steps = 0  # never reset: the simulated clock runs on across episodes
+        self.episode = 0
+        """resets since the start, the world's own (time limit, a cube off the table) and commanded ones."""
 
     @property
     def sim_time_ns(self) -> int:
@@ -144,9 +146,11 @@ class SimLoop:
         else:
             action = self._pending
         self._pending = None
-        self._close_gripper = bool(action[ACTION["gripper"]][0] > 0)
         result = self.world.step(action[None])
         self.obs = result.obs[0]
+        ended = bool(result.terminated[0] or result.truncated[0])  # the world reset itself inside step
+        self.episode += ended
+        self._close_gripper = not ended and bool(action[ACTION["gripper"]][0] > 0)  # a new episode starts open
         self.total_steps += 1
         self.stats.step_times.append(now)
         self.stats.sim_time += self.control_dt
@@ -166,6 +170,7 @@ class SimLoop:
 
     def reset(self, seed: int | None) -> np.ndarray:
         self.obs = self.world.reset(seed)[0]
+        self.episode += 1
         self._pending = None
         self._close_gripper = False
         return self.obs

@@ -43,6 +43,10 @@ def _require_real(name: str, value, positive: bool = False) -> None:
         raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
 
 
+NO_TIME_LIMIT = 10**9
+"""``episode_steps`` of a world that never resets on time (1.6 years at 20 Hz)."""
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Everything that defines the world. Defaults follow the paper's setup."""
@@ -58,7 +62,8 @@ class WorldConfig:
     """physics steps between operational-space torque updates (5 x 2 ms = 100 Hz torque loop;
     torques are held in between)."""
     episode_steps: int = 200
-    """control steps per episode (time limit: truncation, bootstrapped by learners)."""
+    """control steps per episode (time limit: truncation, bootstrapped by learners); NO_TIME_LIMIT
+    for worlds that evaluation or the ROS graph drive, where only a plan's budget ends a run."""
     max_delta_pos: float = 0.03
     """tool displacement commanded by |a_arm_pos| = 1 in one control step (m): 0.6 m/s at 20 Hz."""
     max_delta_rot: float = 0.1

@@ -6,7 +6,7 @@ panda_sim:
     real_time_factor: 1.0       # 0 = lockstep: step as soon as the graph answers
     n_cubes: 1
     seed: 0
-    episode_steps: 200
+    episode_steps: 0            # 0 = no time limit: the world resets only on /slim/reset or a cube off the table
     publish_clock: false        # true: stamps in simulated time; give the other nodes use_sim_time: true
     command_frames: ["world"]
     command_max_age_s: 0.25

@@ -1,7 +1,9 @@
 """panda_sim: the MuJoCo Panda world, stepped in real time (or faster), on ROS topics.
 
 Publishes the observation, joint states, tool and cube poses (and /clock) every control
-step; applies each validated arm command for one step (``slim_core.runtime.sim_loop``).
+step, and the episode counter (/slim/episode, transient local) at start and after every reset,
+its own (time limit, a cube off the table) or commanded; applies each validated arm command
+for one step (``slim_core.runtime.sim_loop``).
 With ``real_time_factor`` 0 it steps in lockstep with the graph: as soon as the command
 answering the last observation arrives, or after one control period without one.
 """
@@ -26,7 +28,7 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, RateLimit, StampPolicy, validate_reset_seed
-from slim_core.world.world import PandaWorld, WorldConfig
+from slim_core.world.world import NO_TIME_LIMIT, PandaWorld, WorldConfig
 from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, to_msg
 
 
@@ -34,7 +36,7 @@ class PandaSim(Node):
     def __init__(self, **node_options) -> None:
         super().__init__("panda_sim", **node_options)
         p = self._declare_parameters()
-        config = WorldConfig(n_cubes=p["n_cubes"], control_hz=p["control_hz"], episode_steps=p["episode_steps"])
+        config = WorldConfig(n_cubes=p["n_cubes"], control_hz=p["control_hz"], episode_steps=p["episode_steps"] or NO_TIME_LIMIT)
         self.loop = SimLoop(PandaWorld(config, n_envs=1, seed=p["seed"]))
         self.real_time_factor = p["real_time_factor"]
         self.publish_clock = p["publish_clock"]
@@ -50,6 +52,8 @@ class PandaSim(Node):
         self.pub_object = self.create_publisher(PoseStamped, rec.OBJECT_POSE, qos(rec.OBJECT_POSE))
         self.pub_objects = self.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES))
         self.pub_clock = self.create_publisher(Clock, rec.CLOCK, qos(rec.CLOCK)) if self.publish_clock else None
+        self.pub_episode = self.create_publisher(Int64, rec.EPISODE, qos(rec.EPISODE))
+        self.published_episode: int | None = None
         # Arm commands are applied only from the safety monitor (p["command_source"]), in its
         # publishing order (the middleware's sequence numbers: a replay or reordering is refused).
         self.command_source = SourceCheck(self, rec.ARM_COMMAND, p["command_source"], self.stamp_policy)
@@ -77,8 +81,9 @@ class PandaSim(Node):
                                         floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]),
             "n_cubes": declare("n_cubes", 1, "cubes on the table", integer_range=[IntegerRange(from_value=1, to_value=8)]),
             "seed": declare("seed", 0, "random seed of the world's resets"),
-            "episode_steps": declare("episode_steps", 200, "control steps before the world resets itself",
-                                     integer_range=[IntegerRange(from_value=1, to_value=2**31 - 1)]),
+            "episode_steps": declare("episode_steps", 0, "control steps before the world resets itself; 0 = never "
+                                     "(it still resets on /slim/reset and when a cube leaves the table)",
+                                     integer_range=[IntegerRange(from_value=0, to_value=2**31 - 1)]),
             "publish_clock": declare("publish_clock", False, "publish /clock and stamp everything in simulated time "
                                      "(the other nodes then need use_sim_time)"),
             "command_frames": declare("command_frames", ["world"], "frame_ids accepted on arm commands"),
@@ -132,7 +137,7 @@ class PandaSim(Node):
             self.reject(str(error), what="reset")
             return
         self.loop.reset(seed)
-        self.get_logger().info(f"world reset (seed {msg.data})")
+        self.get_logger().info(f"world reset (seed {msg.data}): episode {self.loop.episode}")
         self.publish_state()
 
     def on_active_cube(self, msg: Int64) -> None:
@@ -148,7 +153,10 @@ class PandaSim(Node):
         now = time.perf_counter()
         if self.pacer is not None:
             self.pacer.stepped(now)
-        self.loop.step(now)
+        result = self.loop.step(now)
+        if result.terminated[0] or result.truncated[0]:
+            why = "a cube left the table" if result.terminated[0] else "episode_steps reached"
+            self.get_logger().info(f"world reset itself ({why}): episode {self.loop.episode}")
         self.publish_state()
 
     def publish_state(self) -> None:
@@ -156,6 +164,9 @@ class PandaSim(Node):
         stamp = self.now_ns()
         if self.publish_clock:
             self.pub_clock.publish(to_msg(Clock, m.clock(stamp)))
+        if self.loop.episode != self.published_episode:  # before the new episode's state, so it is judged as new
+            self.published_episode = self.loop.episode
+            self.pub_episode.publish(Int64(data=self.published_episode))
         self.pub_joints.publish(to_msg(JointState, m.joint_state(stamp, world.joint_names, world.joint_positions()[0], world.joint_velocities()[0])))
         self.pub_ee.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "ee_pos"), OBS.get(obs, "ee_quat"))))
         self.pub_object.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "object_pos"), OBS.get(obs, "object_quat"))))

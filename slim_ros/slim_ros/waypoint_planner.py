@@ -2,8 +2,8 @@
 
 Subscribes to /slim/waypoints (nav_msgs/Path: the active cube's waypoints; a new Path preempts
 the running one, an empty Path cancels and holds the arm), /slim/arrangement (geometry_msgs/
-PoseArray: one slot per cube, bottom-up), every cube's pose after each control step and
-/slim/reset. Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
+PoseArray: one slot per cube, bottom-up), every cube's pose after each control step and the
+simulator's episode counter (/slim/episode: a change fails the running plan). Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
 they change, and its progress on /slim/planner_status after every control step, stamped with
 the cube poses it judged.
 Rejected input goes to /diagnostics with the reason; a running plan is not disturbed by it.
@@ -59,8 +59,10 @@ class WaypointPlannerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
         self.create_subscription(Path, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
         self.create_subscription(PoseArray, rec.ARRANGEMENT, self.on_arrangement, qos(rec.ARRANGEMENT))
+        # The episode before the cube poses: the simulator publishes a new episode's number first,
+        # and the executor takes ready subscriptions in creation order.
+        self.create_subscription(Int64, rec.EPISODE, self.on_episode, qos(rec.EPISODE))
         self.create_subscription(PoseArray, rec.OBJECT_POSES, self.on_cube_poses, qos(rec.OBJECT_POSES))
-        self.create_subscription(Int64, rec.RESET, self.on_reset, qos(rec.RESET))
         self.description = f"{timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}"
         # "ready" once the controller hears /slim/goal: a goal published before that would be lost.
         ready_when_matched(self, [self.pub_goal], f"waypoint_planner ready: {self.description}")
@@ -112,8 +114,11 @@ class WaypointPlannerNode(Node):
         self.publish_changes()
         self.publish_status(stamp_ns(msg.header.stamp))
 
-    def on_reset(self, msg: Int64) -> None:
-        self.loop.world_reset()
+    def on_episode(self, msg: Int64) -> None:
+        state = self.loop.state
+        self.loop.world_episode(int(msg.data))
+        if self.loop.state != state:
+            self.get_logger().warning(f"plan {self.loop.plan_id} {self.loop.state}: {self.loop.reason}")
 
     # ------------------------------------------------------------------ helpers
     def now_ns(self) -> int:
