@@ -119,6 +119,29 @@ def test_rollout_selects_every_k_steps_and_on_each_new_goal():
     assert np.allclose(selector.calls[1], far)
 
 
+class _DownPolicy:
+    """Drives the tool straight down, into the table: unsafe within a few steps."""
+
+    def act(self, obs: np.ndarray, z: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        actions = np.zeros((len(obs), 7))
+        actions[:, 2] = -1.0
+        return actions
+
+
+def test_rollout_through_the_safety_monitor_gets_the_graphs_decisions():
+    def run(safety_monitor: bool):
+        world = PandaWorld(WorldConfig(episode_steps=1000, terminate_on_object_off_table=False), n_envs=1, seed=0, n_threads=1)
+        return goal_conditioned_rollout(world, _DownPolicy(), _CountingSelector(), FixedGoals(np.array([[0.5, 0.0, 0.1]])),
+                                        max_steps=15, safety_monitor=safety_monitor)
+
+    raw, monitored = run(False), run(True)
+    assert raw.unsafe.any() and set(raw.monitor_decisions[0]) == {""}
+    # The monitor forwards the first commands, then clamps or holds before the table: never unsafe.
+    decisions = list(monitored.monitor_decisions[0])
+    assert decisions[0] == "forward" and {"clamp", "replace"} & set(decisions)
+    assert not monitored.unsafe.any()
+
+
 def test_rollout_refuses_a_world_that_would_reset_mid_run():
     world = PandaWorld(WorldConfig(episode_steps=20), n_envs=1, seed=0)
     with pytest.raises(ValueError, match="must last the rollout"):

@@ -18,6 +18,8 @@ def register_eval(kinds: argparse._SubParsersAction) -> None:
     parser.add_argument("--steps-per-point", type=int, default=100, help="control steps per point before it is missed (default 100 = 5 s)")
     parser.add_argument("--steps-per-selection", type=int, default=25, help="K: low-level steps per skill selection (default 25)")
     parser.add_argument("--stop-on-miss", action="store_true", help="stop a run at its first missed point")
+    parser.add_argument("--safety-monitor", action="store_true",
+                        help="pass every action through the ROS graph's safety monitor (forward, clamp or hold), as the graph does; ~40 ms per step and run")
     parser.add_argument("--rows", nargs="+", default=None, metavar="ROW", help="only these rows: trajectory names and/or line, pyramid (default all)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=2)
@@ -46,6 +48,7 @@ def _config(args: argparse.Namespace):
         steps_per_point=args.steps_per_point,
         steps_per_selection=args.steps_per_selection,
         stop_on_miss=args.stop_on_miss,
+        safety_monitor=args.safety_monitor,
         seed=args.seed,
         threads=args.threads,
         trajectories=tuple(n for n in rows if n not in ARRANGEMENT_NAMES),

@@ -7,7 +7,9 @@ from a ``GoalSource``: ``WaypointPlanner`` (a sequence of points, possibly for s
 or ``FixedGoals`` (one goal per world, e.g. position or orientation matching). The world
 must not reset during the rollout (``episode_steps`` >= ``max_steps``); a world whose episode
 terminates anyway (a cube off the table with ``terminate_on_object_off_table``) stops being
-recorded at that step.
+recorded at that step. With ``safety_monitor`` every action passes through the ROS graph's
+safety monitor (``slim_core.runtime.monitor``, one per world: forwarded, clamped or replaced
+by a hold) before the world steps, as it does on its way to ``panda_sim``.
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ class GoalRollout:
     """(N, T) bool, the step belongs to the run (its goals were not finished and the episode had not ended)."""
     skills: np.ndarray
     """(N, T, 6) the z the policy ran during each step."""
+    monitor_decisions: np.ndarray
+    """(N, T) str, the safety monitor's decision on each step's action (FORWARD, CLAMP, REPLACE;
+    "" without a monitor)."""
 
     @property
     def active_positions(self) -> np.ndarray:
@@ -114,8 +119,10 @@ def goal_conditioned_rollout(
     deterministic: bool = True,
     progress: bool = False,
     description: str = "goal rollout",
+    safety_monitor: bool = False,
 ) -> GoalRollout:
-    """Run ``world`` from its current state until every goal source is finished or ``max_steps``."""
+    """Run ``world`` from its current state until every goal source is finished or ``max_steps``;
+    ``safety_monitor``: each action goes through the graph's safety monitor first."""
     if max_steps < 1 or steps_per_selection < 1:
         raise ValueError("max_steps and steps_per_selection must be >= 1")
     if world.config.episode_steps < max_steps:
@@ -127,13 +134,15 @@ def goal_conditioned_rollout(
     torch_threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        return _rollout(world, policy, selector, source, max_steps, steps_per_selection, deterministic, progress, description)
+        return _rollout(world, policy, selector, source, max_steps, steps_per_selection, deterministic, progress, description, safety_monitor)
     finally:
         torch.set_num_threads(torch_threads)
 
 
-def _rollout(world, policy, selector, source, max_steps, steps_per_selection, deterministic, progress, description) -> GoalRollout:
+def _rollout(world, policy, selector, source, max_steps, steps_per_selection, deterministic, progress, description, safety_monitor) -> GoalRollout:
     from tqdm import tqdm
+
+    from slim_core.runtime.monitor import SafetyMonitor
 
     n, n_cubes = world.n_envs, world.config.n_cubes
     world_start = world.object_poses()
@@ -146,7 +155,9 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         active_object=np.zeros((n, max_steps), dtype=np.int64),
         alive=np.zeros((n, max_steps), dtype=bool),
         skills=np.zeros((n, max_steps, 6)),
+        monitor_decisions=np.full((n, max_steps), "", dtype=object),
     )
+    monitors = [SafetyMonitor.for_world(world.config) for _ in range(n)] if safety_monitor else []
     active = source.active_object.copy()
     world.set_active_object(active)
     obs = world.observe()
@@ -167,7 +178,12 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         previous_goal = source.goal_index.copy()
         record.goal_index[:, t], record.active_object[:, t], record.alive[:, t] = source.goal_index, active, alive
         record.skills[:, t] = z
-        result = world.step(policy.act(obs, z, deterministic=deterministic))
+        actions = policy.act(obs, z, deterministic=deterministic)
+        for i, monitor in enumerate(monitors):
+            monitor.observe(obs[i])
+            decision = monitor.decide(actions[i])
+            actions[i], record.monitor_decisions[i, t] = decision.action, decision.kind
+        result = world.step(actions)
         ended = result.terminated | result.truncated
         poses = world.object_poses()
         if ended.any():  # those worlds were reset: keep what the step led to, not the new episode
@@ -185,6 +201,6 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         since_selection += 1
         alive &= ~source.finished & ~ended
     keep = last_step + 1
-    for name in ("object_positions", "object_quats", "unsafe", "goal_index", "active_object", "alive", "skills"):
+    for name in ("object_positions", "object_quats", "unsafe", "goal_index", "active_object", "alive", "skills", "monitor_decisions"):
         setattr(record, name, getattr(record, name)[:, :keep])
     return record

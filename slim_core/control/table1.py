@@ -49,6 +49,8 @@ class Table1Config:
     """K: low-level steps per skill selection."""
     stop_on_miss: bool = False
     """stop a run at its first missed point instead of moving on."""
+    safety_monitor: bool = False
+    """pass every action through the ROS graph's safety monitor before the world steps."""
     clearance: float = 0.08
     """m, centre to centre: how far an arrangement path keeps from the cubes already placed."""
     points_per_cube: int = 5
@@ -121,7 +123,8 @@ def evaluate_trajectory_rows(
     starts = world.object_poses()[:, 0, :3]
     waypoints = [t.in_world(starts[k * runs + i]) for k, t in enumerate(trajectories) for i in range(runs)]
     planner = WaypointPlanner(waypoints, config.planner)
-    rollout = goal_conditioned_rollout(world, policy, selector, planner, steps, config.steps_per_selection, progress=progress, description="trajectories")
+    rollout = goal_conditioned_rollout(world, policy, selector, planner, steps, config.steps_per_selection, progress=progress,
+                                       description="trajectories", safety_monitor=config.safety_monitor)
     world.close()
     positions = rollout.active_positions
     rows = []
@@ -146,7 +149,8 @@ def evaluate_arrangement_rows(policy: "SkillPolicy", selector: SkillSelector, co
     plans = [plan_arrangement(starts[k * runs + i], a, config.clearance, config.points_per_cube) for k, a in enumerate(arrangements) for i in range(runs)]
     steps = max(len(p.waypoints) for p in plans) * config.steps_per_point
     planner = WaypointPlanner([p.waypoints for p in plans], config.planner, [p.object_of_point for p in plans])
-    rollout = goal_conditioned_rollout(world, policy, selector, planner, steps, config.steps_per_selection, progress=progress, description="arrangements")
+    rollout = goal_conditioned_rollout(world, policy, selector, planner, steps, config.steps_per_selection, progress=progress,
+                                       description="arrangements", safety_monitor=config.safety_monitor)
     world.close()
     final = rollout.final_positions()
     rows = []
