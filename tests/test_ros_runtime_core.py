@@ -189,6 +189,17 @@ def test_this_suite_runs_confined():
     assert netns.is_confined()
 
 
+@pytest.mark.ros
+def test_commands_a_test_starts_stay_in_the_suites_own_namespace():
+    # `slim ros run` / `send` / `follow` started by a test find the process confined already and
+    # neither create nor enter the named namespace `slim`: two suites running at once each keep
+    # their graphs in their own private namespace (scripts/netns-run), never one shared graph.
+    named = lambda: sorted(p.name for p in netns.NAMED_NAMESPACES.iterdir()) if netns.NAMED_NAMESPACES.exists() else []  # noqa: E731
+    before = named()
+    netns.reexec_confined(namespace=netns.DEFAULT_NAMESPACE)  # returns: nothing to re-run
+    assert named() == before
+
+
 def test_confinement_problems_name_what_is_missing(monkeypatch):
     monkeypatch.delenv("ROS_DOMAIN_ID", raising=False)
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
