@@ -218,19 +218,19 @@ class BrakingPredictor:
             finite = np.all(np.isfinite(result.obs), axis=1)
             for name in CONSTRAINTS:
                 fired[name] |= result.constraints[name] | ~finite
-            open_ = ~np.logical_or.reduce([fired[name] for name in SPEED_CONSTRAINTS])
-            if not open_.any():
+            judged = ~np.logical_or.reduce([fired[name] for name in SPEED_CONSTRAINTS])
+            if not judged.any():
                 return Trajectories(fired, depth, np.zeros(len(actions), dtype=bool))
-            self._deepen(depth, result.obs, open_)
+            self._deepen(depth, result.obs, judged)
             moving = self._moving(result.obs)
             # Judged once every trajectory has braked or already fired: a fired one stays unsafe.
             if step >= cfg.min_brake_steps and not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
                 break
             step_actions = holds
-        self._deepen(depth, self._settled(result.obs), open_)
+        self._deepen(depth, self._settled(result.obs), judged)
         # Then the posture term's drift with the tool held: joint limits all along it, robot geoms
         # apart at every CLEARANCE_EVERY-th point (the clearance margin covers the stretch between).
-        rows = np.flatnonzero(open_)
+        rows = np.flatnonzero(judged)
         path = self._drift.path(OBS.get(result.obs[rows], "joint_pos"))  # (R, S, 8)
         drifted = np.repeat(result.obs[rows, None, :], path.shape[1], axis=1)
         OBS.get(drifted, "joint_pos")[:] = path
