@@ -157,6 +157,6 @@ def policy_with_phi(path) -> str:
 
     base = SkillPolicy.untrained(seed=0)
     torch.manual_seed(0)
-    phi = StatePhi(torch.as_tensor(OBS.indices(list(base.config.skill_input))), base.config.phi_hidden)
+    phi = StatePhi.for_config(base.config)
     SkillPolicy(base.actor, base.obs_norm, base.config, "untrained, with phi", phi).save(path)
     return str(path)

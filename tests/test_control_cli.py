@@ -18,7 +18,7 @@ def policy_with_phi(tmp_path_factory):
     untrained = SkillPolicy.untrained(seed=0)
     cfg = untrained.config
     torch.manual_seed(0)
-    phi = StatePhi(torch.as_tensor(OBS.indices(list(cfg.skill_input))), cfg.phi_hidden)
+    phi = StatePhi.for_config(cfg)
     path = tmp_path_factory.mktemp("policy") / "policy.pt"
     SkillPolicy(untrained.actor, untrained.obs_norm, cfg, "untrained policy with phi", phi).save(path)
     return path

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import numpy as np
 import pytest
 import torch
@@ -64,7 +65,7 @@ def _policy_with_phi() -> SkillPolicy:
     untrained = SkillPolicy.untrained(seed=0)
     cfg = untrained.config
     torch.manual_seed(0)
-    phi = StatePhi(torch.as_tensor(OBS.indices(list(cfg.skill_input))), cfg.phi_hidden)
+    phi = StatePhi.for_config(cfg)
     return SkillPolicy(untrained.actor, untrained.obs_norm, cfg, "untrained policy with phi", phi)
 
 
@@ -154,3 +155,15 @@ def test_the_policy_phi_snapshot_equals_the_spectrally_normalized_module():
     with torch.no_grad():
         expected = policy.phi.module(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
     np.testing.assert_array_equal(policy.phi(obs), expected)
+
+
+def test_a_loaded_policy_rebuilds_phis_lift_weight_from_its_config(tmp_path):
+    untrained = SkillPolicy.untrained(seed=0)
+    cfg = dataclasses.replace(untrained.config, skill_input=("object_pos",), lift_weight=3.0)
+    torch.manual_seed(0)
+    policy = SkillPolicy(untrained.actor, untrained.obs_norm, cfg, "policy with a lift-weighted phi", StatePhi.for_config(cfg))
+    policy.save(tmp_path / "policy.pt")
+    loaded = SkillPolicy.load(tmp_path / "policy.pt")
+    obs = np.random.default_rng(3).normal(size=(5, 42))
+    np.testing.assert_array_equal(loaded.phi(obs), policy.phi(obs))
+    assert loaded.phi.module.input_scale.tolist() == [1.0, 1.0, 3.0]

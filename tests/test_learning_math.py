@@ -188,6 +188,25 @@ def test_phi_reads_only_the_configured_fields():
     torch.testing.assert_close(phi(s), phi(moved))
 
 
+def test_lift_weight_scales_only_the_cubes_height_in_phis_metric():
+    cfg = get_config("slim", skill_input=("object_pos", "object_quat"), lift_weight=3.0)
+    phi = StatePhi.for_config(cfg)
+    torch.testing.assert_close(phi.input_scale, torch.tensor([1.0, 1.0, 3.0, 1.0, 1.0, 1.0, 1.0]))
+    s = torch.randn(64, OBS_DIM)
+    lifted, pushed = s.clone(), s.clone()
+    lifted[:, OBS["object_pos"].start + 2] += 0.01
+    pushed[:, OBS["object_pos"].start] += 0.01
+    # 1-Lipschitz in the weighted metric: a 1 cm lift may move phi up to 3 cm, a 1 cm push up to 1 cm.
+    with torch.no_grad():
+        assert float((phi(lifted) - phi(s)).norm(dim=-1).max()) <= 0.03 + 1e-6
+        assert float((phi(pushed) - phi(s)).norm(dim=-1).max()) <= 0.01 + 1e-6
+    torch.testing.assert_close(phi.inputs(lifted) - phi.inputs(s), torch.tensor([0, 0, 0.03, 0, 0, 0, 0]).expand(64, 7), atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="lift_weight"):
+        get_config("slim", lift_weight=2.0, skill_input=("ee_pos",))
+    with pytest.raises(ValueError, match="lift_weight"):
+        get_config("slim", lift_weight=0.0)
+
+
 def test_vmf_samples_unit_norm_mean_direction_and_concentration():
     rng = np.random.default_rng(0)
     uniform = sample_skills(20000, rng)

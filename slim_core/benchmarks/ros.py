@@ -95,7 +95,7 @@ def _policy_with_phi(folder: Path) -> Path:
     policy = SkillPolicy.load(default_policy_path()) if default_policy_path().exists() else SkillPolicy.untrained()
     if policy.phi is None:
         torch.manual_seed(0)
-        phi = StatePhi(torch.as_tensor(OBS.indices(list(policy.config.skill_input))), policy.config.phi_hidden)
+        phi = StatePhi.for_config(policy.config)
         policy = SkillPolicy(policy.actor, policy.obs_norm, policy.config, policy.description + " + random phi (timing only)", phi)
     return policy.save(folder / "policy_with_phi.pt")
 

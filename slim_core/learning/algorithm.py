@@ -39,7 +39,7 @@ class MultiCriticPPO:
         self.actor = Actor(config.actor_hidden, config.init_log_std, config.condition_dim, config.gripper_action)
         self.critics = nn.ModuleDict({spec.name: Critic(config.critic_hidden, config.condition_dim) for spec in config.critics})
         terms = config.reward_terms
-        self.phi = StatePhi(skill_input, config.phi_hidden) if "discovery" in terms else None
+        self.phi = StatePhi.for_config(config) if "discovery" in terms else None
         self.discriminator = VmfDiscriminator(skill_input, config.phi_hidden) if "diayn" in terms else None
         # Running std of each term that some critic sums after normalization (slim_nr only).
         self.reward_scales = nn.ModuleDict(

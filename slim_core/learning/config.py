@@ -93,6 +93,9 @@ class TrainConfig:
     # --- phi (LSD) and the DIAYN discriminator ---
     skill_input: tuple[str, ...] = OBS.names
     """observation fields phi / the discriminator see (the full state, as the paper's LSD baseline)"""
+    lift_weight: float = 1.0
+    """phi sees the cube's height (object_pos z) multiplied by this: LSD's 1-Lipschitz metric then
+    counts a lift as this many times a push of the same length; 1 = the plain state metric"""
     phi_hidden: tuple[int, ...] = (256, 256)
     phi_lr: float = 1e-3
     """phi / discriminator step size: 1e-4 left phi near its initialization for the first hundreds
@@ -141,6 +144,8 @@ class TrainConfig:
             raise ValueError("steps_per_selection, episode_steps and condition_dim must be >= 1")
         if self.reach_eps <= 0:
             raise ValueError("reach_eps must be positive")
+        if self.lift_weight <= 0 or (self.lift_weight != 1.0 and "object_pos" not in self.skill_input):
+            raise ValueError("lift_weight must be positive, and weighs the cube's height only where skill_input has object_pos")
         batch = self.n_envs * self.rollout_steps
         if batch % self.minibatches or batch % self.phi_minibatches:
             raise ValueError(f"batch {batch} must split evenly into minibatches")

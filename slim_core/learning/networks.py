@@ -9,13 +9,17 @@ Bernoulli (1 = close), sent to the world as +1 (close) / -1 (open).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 from torch.nn.utils import parametrize
 
-from slim_core.layout import ACTION, OBS_DIM
+from slim_core.layout import ACTION, OBS, OBS_DIM
 from slim_core.learning.skills import SKILL_DIM
+
+if TYPE_CHECKING:
+    from slim_core.learning.config import TrainConfig
 
 from slim_core.layout import ARM_DIM  # noqa: E402 - defined once, in the layout
 
@@ -135,15 +139,31 @@ class Critic(nn.Module):
 
 class StatePhi(nn.Module):
     """phi: R^k -> R^6, 1-Lipschitz (spectral normalization on every layer), on raw (unnormalized)
-    observation fields so that ||phi(s) - phi(s')|| <= ||s - s'|| holds in the state's own units."""
+    observation fields so that ||phi(s) - phi(s')|| <= ||D (s - s')|| holds in the state's own
+    units, D = diag(input_scale) (all ones: the plain state metric)."""
 
-    def __init__(self, input_indices: torch.Tensor, hidden: tuple[int, ...]) -> None:
+    def __init__(self, input_indices: torch.Tensor, hidden: tuple[int, ...], input_scale: torch.Tensor | None = None) -> None:
         super().__init__()
         self.register_buffer("input_indices", input_indices.long())
+        scale = torch.ones(len(input_indices)) if input_scale is None else torch.as_tensor(input_scale, dtype=torch.float32)
+        # Not persistent: the scale is the configuration's (``lift_weight``), rebuilt from it on load.
+        self.register_buffer("input_scale", scale, persistent=False)
         self.net = mlp([len(input_indices), *hidden, SKILL_DIM], lipschitz=True)
 
+    @classmethod
+    def for_config(cls, config: "TrainConfig") -> "StatePhi":
+        """phi over ``config.skill_input``, the cube's height weighted by ``config.lift_weight``."""
+        indices = OBS.indices(list(config.skill_input))
+        height = OBS.indices(["object_pos"])[2]
+        scale = torch.where(torch.as_tensor(indices) == height, config.lift_weight, 1.0)
+        return cls(torch.as_tensor(indices), config.phi_hidden, scale)
+
+    def inputs(self, obs: torch.Tensor) -> torch.Tensor:
+        """The scaled fields phi reads, (..., k)."""
+        return obs[..., self.input_indices] * self.input_scale
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs[..., self.input_indices])
+        return self.net(self.inputs(obs))
 
 
 def log_vmf_normalizer(kappa: torch.Tensor, dim: int = SKILL_DIM) -> torch.Tensor:

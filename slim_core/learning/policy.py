@@ -65,7 +65,7 @@ class SkillEmbedding:
             self._frozen = torch.nn.Sequential(*(_plain_copy(layer) for layer in module.net))
 
     def _forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self._frozen(obs[..., self.module.input_indices])
+        return self._frozen(self.module.inputs(obs))
 
     @torch.no_grad()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
@@ -112,7 +112,8 @@ class SkillPolicy:
             obs_norm.load_state_dict(state["obs_norm"])
             phi = None
             if "phi" in state:
-                phi = StatePhi(torch.as_tensor(OBS.indices(list(config.skill_input))), _check_layers("phi_hidden", config.phi_hidden))
+                _check_layers("phi_hidden", config.phi_hidden)
+                phi = StatePhi.for_config(config)
                 phi.load_state_dict(state["phi"])
             description = printable(state["description"])
         except KeyError as error:
