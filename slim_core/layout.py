@@ -27,6 +27,7 @@ the controller's maximum deltas per control step, and ``gripper`` (1): > 0 close
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -54,6 +55,11 @@ class VectorLayout:
     @property
     def names(self) -> tuple[str, ...]:
         return tuple(name for name, _ in self.fields)
+
+    @cached_property
+    def element_names(self) -> tuple[str, ...]:
+        """One name per element, in vector order: ``field[i]`` (``joint_pos[0]`` ... ``ee_angvel[2]``)."""
+        return tuple(f"{name}[{i}]" for name, size in self.fields for i in range(size))
 
     def __getitem__(self, name: str) -> slice:
         try:

@@ -13,11 +13,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Joy
+from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import Float64MultiArray, Int64
 
+from slim_core.recording import messages
 from slim_core.recording import topics as rec
-from slim_ros.plumbing import qos
+from slim_ros.plumbing import qos, to_msg
 
 
 class Probe(Node):
@@ -29,13 +30,13 @@ class Probe(Node):
         self.requests: list[Joy] = []
         self.safety: list[DiagnosticArray] = []
         self.diagnostics: list[DiagnosticArray] = []
-        self.observations: list[Float64MultiArray] = []
+        self.observations: list[JointState] = []
         for topic, kind, store in (
             (rec.ARM_COMMAND, Joy, self.commands),
             (rec.ARM_COMMAND_REQUEST, Joy, self.requests),
             (rec.SAFETY, DiagnosticArray, self.safety),
             (rec.DIAGNOSTICS, DiagnosticArray, self.diagnostics),
-            (rec.OBSERVATION, Float64MultiArray, self.observations),
+            (rec.OBSERVATION, JointState, self.observations),
         ):
             self.create_subscription(kind, topic, store.append, qos(topic))
         self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
@@ -51,7 +52,7 @@ class Probe(Node):
 
     @property
     def pub_observation(self):
-        return self._rogue(rec.OBSERVATION, Float64MultiArray)
+        return self._rogue(rec.OBSERVATION, JointState)
 
     def _rogue(self, topic: str, kind: type):
         if topic not in self._rogues:
@@ -64,11 +65,19 @@ class Probe(Node):
 
     def joy(self, axes, buttons=(0,), frame_id: str = "world", age_s: float = 0.0) -> Joy:
         msg = Joy()
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.get_clock().now().nanoseconds - int(age_s * 1e9), 1_000_000_000)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.stamp_ago_ns(age_s), 1_000_000_000)
         msg.header.frame_id = frame_id
         msg.axes = [float(a) for a in axes]
         msg.buttons = list(buttons)
         return msg
+
+    def observation(self, values, age_s: float = 0.0) -> JointState:
+        """An observation message of ``values``, stamped ``age_s`` ago."""
+        return to_msg(JointState, messages.observation(self.stamp_ago_ns(age_s), values))
+
+    def stamp_ago_ns(self, age_s: float) -> int:
+        """The probe's clock ``age_s`` ago (ns)."""
+        return self.get_clock().now().nanoseconds - int(age_s * 1e9)
 
     def statuses(self, node: str) -> list[str]:
         """Messages of every /diagnostics status published by ``node`` so far."""

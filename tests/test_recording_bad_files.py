@@ -74,7 +74,7 @@ def test_metadata_with_wrong_types(tmp_path, capsys, command):
 def test_a_topic_with_an_unexpected_type(tmp_path, capsys, command):
     def wrong(bag):
         bag.add_topic(T.GOAL, "std_msgs/msg/Float64MultiArray")  # slim's goal is a PointStamped
-        bag.write(T.GOAL, messages.observation(np.zeros(42)), LATE)
+        bag.write(T.GOAL, messages.skill(np.zeros(6)), LATE)
 
     bag = bag_with(tmp_path / "bag", extra=wrong)
     fails_in_one_line(capsys, command(bag), f"topic {T.GOAL} has type std_msgs/msg/Float64MultiArray, slim expects")

@@ -52,7 +52,7 @@ def sample_messages(stamp_ns: int = 1_234_567_890_123) -> dict[str, dict]:
         T.EE_POSE: messages.pose_stamped(stamp_ns, [0.4, -0.1, 0.3], [0.5, 0.5, -0.5, 0.5]),
         T.OBJECT_POSE: messages.pose_stamped(stamp_ns, [0.5, 0.0, 0.025], [1.0, 0.0, 0.0, 0.0]),
         T.OBJECT_POSES: messages.pose_array(stamp_ns, rng.normal(size=(3, 7))),
-        T.OBSERVATION: messages.observation(obs),
+        T.OBSERVATION: messages.observation(stamp_ns, obs),
         T.SKILL: messages.skill(np.array([1.0, 0, 0, 0, 0, 0])),
         T.ARM_COMMAND: messages.arm_command(stamp_ns, rng.uniform(-1.5, 1.5, 7)),  # clipped to [-1, 1]
         T.SAFETY: messages.safety(stamp_ns, {"joint_position": False, "workspace": True}, True),
@@ -126,9 +126,9 @@ def test_our_reader_round_trips_values(tmp_path: Path) -> None:
     sent = sample_messages(2 * 50_000_000)
     stamp, obs_msg = bag.decoded(T.OBSERVATION)[2]
     assert stamp == 100_000_000
-    fields = messages.array_fields(obs_msg)
-    assert list(fields) == list(OBS.names)
-    np.testing.assert_array_equal(np.concatenate(list(fields.values())), sent[T.OBSERVATION]["data"])
+    assert messages.stamp_to_ns(obs_msg.header.stamp) == stamp  # the observation carries its own stamp
+    assert tuple(obs_msg.name) == OBS.element_names
+    np.testing.assert_array_equal(obs_msg.position, sent[T.OBSERVATION]["position"])
     unsafe, constraints = messages.safety_from_diagnostics(bag.decoded(T.SAFETY)[0][1])
     assert unsafe and constraints == {"joint_position": False, "workspace": True}
     assert messages.array_fields(bag.decoded(T.REWARDS)[0][1])["reach"][0] == 12.5
@@ -153,13 +153,18 @@ def test_write_raw_stores_bytes_from_ros_unchanged(tmp_path: Path) -> None:
     reader.require([T.ARM_COMMAND])  # the table's type: plain-Python and ROS bags agree
 
 
-def test_reader_refuses_a_topic_of_another_type(tmp_path: Path) -> None:
-    # Bags from before the arm command became a Joy everywhere held a Float64MultiArray there.
-    old = cdr.encode("std_msgs/msg/Float64MultiArray", messages.float64_array(np.zeros(7), (("action", 7),)))
+# Bags from before the arm command became a Joy, and before the observation carried a stamp (a
+# JointState), held a Float64MultiArray there.
+OLD_TOPICS = [(T.ARM_COMMAND, (("action", 7),), "sensor_msgs/msg/Joy"), (T.OBSERVATION, OBS.fields, "sensor_msgs/msg/JointState")]
+
+
+@pytest.mark.parametrize(("topic", "fields", "expected"), OLD_TOPICS, ids=[t[0] for t in OLD_TOPICS])
+def test_reader_refuses_a_topic_of_another_type(tmp_path: Path, topic, fields, expected) -> None:
+    old = cdr.encode("std_msgs/msg/Float64MultiArray", messages.float64_array(np.zeros(sum(n for _, n in fields)), fields))
     with BagWriter(tmp_path / "old") as bag:
-        bag.write_raw(T.ARM_COMMAND, "std_msgs/msg/Float64MultiArray", old, 1)
-    with pytest.raises(BagError, match="has type std_msgs/msg/Float64MultiArray, slim expects sensor_msgs/msg/Joy"):
-        BagReader(tmp_path / "old").require([T.ARM_COMMAND])
+        bag.write_raw(topic, "std_msgs/msg/Float64MultiArray", old, 1)
+    with pytest.raises(BagError, match=f"has type std_msgs/msg/Float64MultiArray, slim expects {expected}"):
+        BagReader(tmp_path / "old").require([topic])
 
 
 CRASH_WRITER = """
@@ -292,7 +297,7 @@ def test_batch_encoders_equal_dict_encoders_row_for_row(frame: str) -> None:
         "sensor_msgs/msg/JointState": (cdr.batch_joint_state(stamps, JOINTS, joints, rates),
                                        [messages.joint_state(s, JOINTS, j, r) for s, j, r in zip(stamps, joints, rates)]),
         "std_msgs/msg/Float64MultiArray": (cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs),
-                                           [messages.observation(o) for o in obs]),
+                                           [messages.float64_array(o, OBS.fields) for o in obs]),
         "rosgraph_msgs/msg/Clock": (cdr.batch_clock(stamps), [messages.clock(s) for s in stamps]),
         "sensor_msgs/msg/Joy": (cdr.batch_joy(stamps, arm, close[:, None], frame),
                                 [messages.arm_command(s, a, frame) for s, a in zip(stamps, actions)]),
@@ -304,6 +309,9 @@ def test_batch_encoders_equal_dict_encoders_row_for_row(frame: str) -> None:
         assert rows.shape[0] == n
         for row, message in zip(rows, dicts):
             assert bytes(row) == cdr.encode(msgtype, message), msgtype
+    # The observation: a JointState without velocities.
+    for row, stamp, values in zip(cdr.batch_joint_state(stamps, OBS.element_names, obs, None), stamps, obs):
+        assert bytes(row) == cdr.encode("sensor_msgs/msg/JointState", messages.observation(stamp, values))
     with pytest.raises(ValueError, match="non-empty 'position' sequence"):
         cdr.batch_joint_state(stamps[:1], (), np.zeros((1, 0)), np.zeros((1, 0)))
 

@@ -10,6 +10,7 @@ import pytest
 
 from slim_core.layout import OBS, OBS_DIM
 from slim_core.recording import topics as rec
+from slim_ros.plumbing import stamp_ns
 from ros_support import float_array, start_graph
 
 pytestmark = pytest.mark.ros
@@ -101,24 +102,50 @@ def test_executor_rejects_bad_skills(graph, case, values, reason):
 
 
 BAD_OBSERVATIONS = [
-    ("nan", np.r_[np.nan, np.zeros(OBS_DIM - 1)], "contains NaN/Inf at index [0]"),
-    ("length", np.zeros(OBS_DIM - 1), f"has {OBS_DIM - 1} values, expected {OBS_DIM}"),
+    ("nan", np.r_[np.nan, np.zeros(OBS_DIM - 1)], "observation contains NaN/Inf at index [0]"),
+    ("length", np.zeros(OBS_DIM - 1), f"observation has {OBS_DIM - 1} values, expected {OBS_DIM}"),
+    ("names", np.zeros(OBS_DIM), "observation value 16 is named 'joint_vel[0]', expected 'object_pos[0]'"),
 ]
 
 
 @pytest.mark.parametrize(("case", "values", "reason"), BAD_OBSERVATIONS, ids=[c[0] for c in BAD_OBSERVATIONS])
 def test_executor_rejects_bad_observations_and_the_monitor_any_not_from_the_simulator(graph, case, values, reason):
-    graph.probe.pub_observation.publish(float_array(values))
-    expect_rejection(graph, "skill_executor", "dropped observation: observation " + reason)
+    msg = graph.probe.observation(values)
+    if case == "names":  # the values of another layout: joint velocities where the cube's position belongs
+        msg.name = list(OBS.element_names[:16] + OBS.element_names[8:16] + OBS.element_names[24:])
+    graph.probe.pub_observation.publish(msg)
+    expect_rejection(graph, "skill_executor", "dropped observation: " + reason)
     expect_rejection(graph, "safety_monitor", "dropped observation: ", "has publishers other than /panda_sim: /probe")
     graph.probe.drop_publisher(rec.OBSERVATION)
+
+
+OBSERVATION_STAMPS = [
+    ("stale", 1.0, "is stale: stamped"),
+    ("future", -1.0, "ms in the future"),
+    ("replayed", 0.0, "is out of order or replayed"),
+]
+
+
+@pytest.mark.parametrize(("case", "age_s", "reason"), OBSERVATION_STAMPS, ids=[c[0] for c in OBSERVATION_STAMPS])
+def test_the_monitor_judges_an_observation_by_its_own_stamp(graph, case, age_s, reason):
+    """As if the simulator had sent it (its DDS source timestamp is now, no sequence number): the
+    header stamp, the time of the state, decides, and the monitor holds until a good one comes."""
+    probe, sim, monitor = graph.probe, graph.nodes["panda_sim"], graph.nodes["safety_monitor"]
+    msg = probe.observation(sim.loop.obs, age_s)
+    info = {"source_timestamp": time.time_ns(), "publication_sequence_number": None}
+    if case == "replayed":  # accepted once (a fresh state), then sent again with its stamp
+        monitor.on_observation(msg, info)
+        assert monitor.observed_ns == stamp_ns(msg.header.stamp)
+    monitor.on_observation(msg, info)
+    assert monitor.observed_ns is None  # nothing fresh to judge commands against: it holds
+    expect_rejection(graph, "safety_monitor", "dropped observation: message on /slim/observation ", reason)
 
 
 def test_a_spoofed_observation_stream_makes_the_monitor_hold(graph):
     """One real state republished at 200 Hz while a skill runs: the monitor refuses every
     observation (its source is not only the simulator), so it judges nothing and holds."""
     probe, sim, monitor = graph.probe, graph.nodes["panda_sim"], graph.nodes["safety_monitor"]
-    start = float_array(sim.loop.obs)  # a real state of this robot, sent again and again
+    start = probe.observation(sim.loop.obs)  # a real state of this robot, sent again and again
     probe.pub_skill.publish(float_array([1.0, 0, 0, 0, 0, 0]))
     spoof = probe.pub_observation
     applied = len(graph.applied)

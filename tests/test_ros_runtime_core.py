@@ -7,6 +7,7 @@ import pytest
 
 from slim_core.layout import ACTION, OBS
 from slim_core.recording import topics as rec
+from slim_core.recording import messages
 from slim_core.recording.messages import action_to_command
 from slim_core.runtime import netns
 from slim_core.runtime.graph import node_command, ros_value
@@ -16,10 +17,12 @@ from slim_core.runtime.topics import GRAPH, graph_table
 from slim_core.runtime.validation import (
     InvalidMessage,
     StampPolicy,
+    observation_values,
     validate_arm_command,
     validate_observation,
     validate_skill,
 )
+from slim_core.world.model import ARM_JOINTS, FINGER_JOINTS
 from slim_core.world.world import PandaWorld, WorldConfig
 
 NOW = 1_000_000_000_000  # ns
@@ -77,6 +80,17 @@ def test_skill_is_normalized_and_degenerate_skills_rejected():
         validate_skill([np.nan, 1, 0, 0, 0, 0])
     with pytest.raises(InvalidMessage, match="has 41 values, expected 42"):
         validate_observation(np.zeros(41))
+
+
+def test_an_observation_message_is_read_by_its_names():
+    msg = messages.observation(NOW, np.arange(42.0))
+    np.testing.assert_array_equal(observation_values(msg["name"], msg["position"]), np.arange(42.0))
+    swapped = list(OBS.element_names)
+    swapped[26], swapped[27] = swapped[27], swapped[26]  # ee_quat's w and x
+    with pytest.raises(InvalidMessage, match=r"value 26 is named 'ee_quat\[1\]', expected 'ee_quat\[0\]'"):
+        observation_values(swapped, msg["position"])
+    with pytest.raises(InvalidMessage, match="names 9 values, expected the 42 of slim's layout"):
+        observation_values(ARM_JOINTS + FINGER_JOINTS, np.zeros(9))  # a /joint_states message is not an observation
 
 
 # ---------------------------------------------------------------- the monitor

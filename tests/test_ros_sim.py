@@ -53,6 +53,10 @@ def test_clock_advances_one_control_period_per_step(graph):
     # Every state message of a step carries that step's simulated stamp.
     clock_set = set(ticks.tolist())
     assert all(stamp_ns(j.header.stamp) in clock_set for j in graph.joints if stamp_ns(j.header.stamp) <= ticks[-1])
+    # The observation too, named by slim's layout: its stamp is the simulated time of its state.
+    observations = [o for o in graph.probe.observations if stamp_ns(o.header.stamp) <= ticks[-1]]
+    assert observations and all(stamp_ns(o.header.stamp) in clock_set for o in observations)
+    assert all(tuple(o.name) == OBS.element_names for o in observations)
 
 
 def test_reset_with_a_seed_reproduces_that_world(graph):
@@ -61,7 +65,7 @@ def test_reset_with_a_seed_reproduces_that_world(graph):
     probe.pub_reset.publish(Int64(data=7))
     graph.spin_until(lambda: len(probe.observations) > n + 1, 5, "observations after the reset")
     expected = PandaWorld(WorldConfig(n_cubes=3), n_envs=1, seed=0).reset(seed=7)[0]
-    observed = [np.asarray(o.data) for o in probe.observations[n:]]
+    observed = [np.asarray(o.position) for o in probe.observations[n:]]
     # The reset publishes the new episode's first state at once (before any step).
     match = [np.allclose(OBS.get(o, "object_pos"), OBS.get(expected, "object_pos"), atol=1e-9) for o in observed]
     assert any(match), "no observation matched a fresh world reset with seed 7"

@@ -180,16 +180,18 @@ def batch_clock(stamps_ns: np.ndarray) -> np.ndarray:
 
 
 @lru_cache(maxsize=64)
-def _joint_state_layout(names: tuple[str, ...]) -> RowLayout:
-    n = len(names)
-    return (RowLayout().header("").align(4).const(_strings_bytes(names))
-            .sequence("position", "<f8", n).sequence("velocity", "<f8", n).align(4).const(_U32.pack(0)))
+def _joint_state_layout(names: tuple[str, ...], with_velocities: bool) -> RowLayout:
+    layout = RowLayout().header("").align(4).const(_strings_bytes(names)).sequence("position", "<f8", len(names))
+    empty = _U32.pack(0)  # an empty sequence: its count alone
+    layout = layout.sequence("velocity", "<f8", len(names)) if with_velocities else layout.align(4).const(empty)
+    return layout.align(4).const(empty)  # no efforts
 
 
-def batch_joint_state(stamps_ns: np.ndarray, names: tuple[str, ...], positions: np.ndarray, velocities: np.ndarray) -> np.ndarray:
-    """JointState messages (T, size), no efforts, frame id ''."""
-    return _joint_state_layout(tuple(names)).encode(len(positions), position=positions, velocity=velocities,
-                                                    **_stamps(stamps_ns))
+def batch_joint_state(stamps_ns: np.ndarray, names: tuple[str, ...], positions: np.ndarray,
+                      velocities: np.ndarray | None) -> np.ndarray:
+    """JointState messages (T, size), no efforts (and no velocities when None), frame id ''."""
+    values = {"position": positions} if velocities is None else {"position": positions, "velocity": velocities}
+    return _joint_state_layout(tuple(names), velocities is not None).encode(len(positions), **values, **_stamps(stamps_ns))
 
 
 # Layouts of the messages with constant blocks (array layouts, safety statuses), keyed on the

@@ -67,8 +67,8 @@ def path(stamp_ns: int, points: np.ndarray, frame_id: str = WORLD_FRAME) -> Msg:
     }
 
 
-_NO_EFFORT = np.zeros(0)
-_NO_EFFORT.flags.writeable = False
+_NO_VALUES = np.zeros(0)
+_NO_VALUES.flags.writeable = False
 
 
 def joint_state(stamp_ns: int, names: Sequence[str], positions: np.ndarray, velocities: np.ndarray) -> Msg:
@@ -77,7 +77,7 @@ def joint_state(stamp_ns: int, names: Sequence[str], positions: np.ndarray, velo
         "name": tuple(names),
         "position": np.asarray(positions, dtype=np.float64),
         "velocity": np.asarray(velocities, dtype=np.float64),
-        "effort": _NO_EFFORT,
+        "effort": _NO_VALUES,
     }
 
 
@@ -101,9 +101,10 @@ def array_layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
     return {"layout": {"dim": dims, "data_offset": 0}, "size": sum(size for _, size in fields)}
 
 
-def observation(obs: np.ndarray) -> Msg:
-    """The 42-D observation, one dim per ``OBS`` field."""
-    return float64_array(obs, OBS.fields)
+def observation(stamp_ns: int, obs: np.ndarray) -> Msg:
+    """The 42-D observation as a sensor_msgs/JointState, for its header: stamped with the time of
+    the state, ``name`` = ``OBS.element_names``, ``position`` = the values, no velocity or effort."""
+    return joint_state(stamp_ns, OBS.element_names, obs, _NO_VALUES)
 
 
 # The arm command is a sensor_msgs/Joy (it needs a header: stamp and frame) in every bag and

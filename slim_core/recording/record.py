@@ -130,7 +130,7 @@ class WorldRecorder:
             (T.JOINT_STATES, messages.joint_state(stamp, self.joint_names, positions[0], velocities[0])),
             (T.EE_POSE, messages.pose_stamped(stamp, obs[OBS["ee_pos"]], obs[OBS["ee_quat"]])),
             (T.OBJECT_POSE, messages.pose_stamped(stamp, obs[OBS["object_pos"]], obs[OBS["object_quat"]])),
-            (T.OBSERVATION, messages.observation(obs)),
+            (T.OBSERVATION, messages.observation(stamp, obs)),
             (T.ARM_COMMAND, messages.arm_command(stamp, step.action)),
             (T.REWARDS, messages.rewards(dict(zip(step.reward_names, step.rewards)))),
             (T.SAFETY, messages.safety(stamp, dict(step.flags), step.unsafe)),
@@ -157,16 +157,15 @@ class WorldRecorder:
         for step in steps:
             if step.object_poses is not None:
                 bag.write(T.OBJECT_POSES, messages.pose_array(step.stamp_ns, step.object_poses), step.stamp_ns)
-        array_type = T.TOPICS[T.OBSERVATION].msgtype
-        bag.write_batch(T.OBSERVATION, array_type, stamps,
-                        cdr.batch_float64_array(messages.array_layout(OBS.fields)["layout"], obs))
+        bag.write_batch(T.OBSERVATION, T.TOPICS[T.OBSERVATION].msgtype, stamps,
+                        cdr.batch_joint_state(stamps, OBS.element_names, obs, None))
         arm, close = messages.action_to_command(np.stack([s.action for s in steps]))
         bag.write_batch(T.ARM_COMMAND, T.TOPICS[T.ARM_COMMAND].msgtype, stamps,
                         cdr.batch_joy(stamps, arm, close[:, None], frame))
         # Rewards and safety: one batch per distinct field table / safety status.
         for names, group in _groups(steps, lambda s: s.reward_names):
             layout = messages.array_layout(tuple((n, 1) for n in names))["layout"]
-            bag.write_batch(T.REWARDS, array_type, stamps[group],
+            bag.write_batch(T.REWARDS, T.TOPICS[T.REWARDS].msgtype, stamps[group],
                             cdr.batch_float64_array(layout, np.array([steps[i].rewards for i in group])))
         for (flags, unsafe), group in _groups(steps, lambda s: (s.flags, s.unsafe)):
             bag.write_batch(T.SAFETY, T.TOPICS[T.SAFETY].msgtype, stamps[group],

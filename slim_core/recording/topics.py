@@ -82,8 +82,9 @@ TOPICS: dict[str, Topic] = {
               "pose of the active cube, world frame"),
         Topic(OBJECT_POSES, "geometry_msgs/msg/PoseArray", _STREAM, "control rate", "panda_sim",
               "poses of all cubes (several-cube worlds)"),
-        Topic(OBSERVATION, "std_msgs/msg/Float64MultiArray", _STREAM, "control rate", "panda_sim",
-              "42-D observation s, one labelled layout dim per slim_core.layout.OBS field"),
+        Topic(OBSERVATION, "sensor_msgs/msg/JointState", _STREAM, "control rate", "panda_sim",
+              "42-D observation s, stamped with the time of the state: name = the slim_core.layout.OBS "
+              "element names (joint_pos[0] ... ee_angvel[2]), position = the values"),
         Topic(SKILL, "std_msgs/msg/Float64MultiArray", _INPUT, "on change", "hrl_controller / user / demo",
               "6-D skill vector z; an empty one stops the executor (the arm holds)"),
         Topic(ARM_COMMAND, COMMAND_TYPE, _STREAM, "control rate", "safety_monitor",

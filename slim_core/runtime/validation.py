@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slim_core.layout import ARM_DIM, OBS_DIM, SKILL_DIM
+from slim_core.layout import ARM_DIM, OBS, OBS_DIM, SKILL_DIM
 from slim_core.recording.messages import command_to_action
 # Joy axes are float32: 1.0 survives exactly, but values computed in float64 and rounded
 # may land a few ulps above 1.
@@ -195,3 +195,16 @@ def validate_skill(values) -> np.ndarray:
 def validate_observation(values) -> np.ndarray:
     """A 42-D observation -> (42,) float64."""
     return finite_vector(values, OBS_DIM, "observation")
+
+
+def observation_values(names, values) -> np.ndarray:
+    """An observation message's ``name`` and ``position`` (``messages.observation``) -> (42,) float64.
+
+    The names must be slim's layout, in order: values under other names are not this observation."""
+    names, expected = tuple(names), OBS.element_names
+    if names != expected:
+        if len(names) != len(expected):
+            raise InvalidMessage(f"observation names {len(names)} values, expected the {len(expected)} of slim's layout")
+        i = next(i for i, (a, b) in enumerate(zip(names, expected)) if a != b)
+        raise InvalidMessage(f"observation value {i} is named {names[i][:40]!r}, expected {expected[i]!r} (slim's layout)")
+    return validate_observation(values)

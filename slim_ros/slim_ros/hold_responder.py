@@ -9,8 +9,7 @@ from __future__ import annotations
 import sys
 
 from rclpy.node import Node
-from sensor_msgs.msg import Joy
-from std_msgs.msg import Float64MultiArray
+from sensor_msgs.msg import JointState, Joy
 
 from slim_core.recording import topics as rec
 from slim_core.recording.messages import arm_command
@@ -23,10 +22,10 @@ class HoldResponder(Node):
         super().__init__("hold_responder", **node_options)
         self.hold = hold_action(close_gripper=False)
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
-        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
+        self.create_subscription(JointState, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
         self.get_logger().info("hold_responder ready")
 
-    def on_observation(self, msg: Float64MultiArray) -> None:
+    def on_observation(self, msg: JointState) -> None:
         self.pub_cmd.publish(to_msg(Joy, arm_command(self.get_clock().now().nanoseconds, self.hold)))
 
 

@@ -21,6 +21,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange
+from sensor_msgs.msg import JointState
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray
 
@@ -31,7 +32,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.controller_loop import ControllerLoop
 from slim_core.runtime.goals import GoalRules, validate_goal
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
-from slim_core.runtime.validation import InvalidMessage, StampPolicy
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_values
 from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
@@ -74,7 +75,7 @@ class HrlControllerNode(Node):
         except (ValueError, FileNotFoundError) as error:
             self.unavailable = f"controller {controller!r} unavailable: {error}"
             self.reject(self.unavailable)
-        self.create_subscription(Float64MultiArray, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
+        self.create_subscription(JointState, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
         self.create_subscription(PoseStamped, rec.GOAL, self.on_goal, qos(rec.GOAL))
         self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
         self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
@@ -113,11 +114,11 @@ class HrlControllerNode(Node):
         if previous == ACTIVE and state != ACTIVE:
             self.cancel()  # the plan ended (reached, failed, cancelled): nothing left to pursue
 
-    def on_observation(self, msg: Float64MultiArray) -> None:
+    def on_observation(self, msg: JointState) -> None:
         if self.loop is None:
             return
         try:
-            skill = self.loop.step(msg.data)
+            skill = self.loop.step(observation_values(msg.name, msg.position))
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return

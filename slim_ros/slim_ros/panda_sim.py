@@ -21,7 +21,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Joy
-from std_msgs.msg import Float64MultiArray, Int64
+from std_msgs.msg import Int64
 
 from slim_core.layout import OBS
 from slim_core.recording import messages as m
@@ -46,7 +46,7 @@ class PandaSim(Node):
         self.resets = RateLimit(p["reset_min_interval_s"], "reset")
         self.report = Reporter(self)
 
-        self.pub_obs = self.create_publisher(Float64MultiArray, rec.OBSERVATION, qos(rec.OBSERVATION))
+        self.pub_obs = self.create_publisher(JointState, rec.OBSERVATION, qos(rec.OBSERVATION))
         self.pub_joints = self.create_publisher(JointState, rec.JOINT_STATES, qos(rec.JOINT_STATES))
         self.pub_ee = self.create_publisher(PoseStamped, rec.EE_POSE, qos(rec.EE_POSE))
         self.pub_object = self.create_publisher(PoseStamped, rec.OBJECT_POSE, qos(rec.OBJECT_POSE))
@@ -173,7 +173,7 @@ class PandaSim(Node):
         self.pub_objects.publish(to_msg(PoseArray, m.pose_array(stamp, world.object_poses()[0])))
         # The observation goes last: the executor answers it at once, the rest is already out.
         self.loop.published(time.perf_counter())
-        self.pub_obs.publish(to_msg(Float64MultiArray, m.observation(obs)))
+        self.pub_obs.publish(to_msg(JointState, m.observation(stamp, obs)))
 
     def reject(self, reason: str, what: str = "arm command") -> None:
         self.report(m.ERROR, f"dropped {what}: {reason}")

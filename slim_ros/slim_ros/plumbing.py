@@ -78,12 +78,16 @@ class SourceCheck:
         self.source = TrustedSource(topic, Publisher(node.get_namespace(), trusted_node), policy)
         self.subscription: Any = None
 
-    def admit(self, info: Mapping[str, Any]) -> None:
-        """Raises InvalidMessage unless the message with this MessageInfo may be acted on."""
+    def admit(self, info: Mapping[str, Any], header_stamp_ns: int | None = None) -> None:
+        """Raises InvalidMessage unless the message with this MessageInfo may be acted on. Its age and
+        order are judged by ``header_stamp_ns`` against the node's clock (the graph's time) when given,
+        else by the DDS source timestamp against the wall clock."""
         topic = self.source.topic
         publishers = [Publisher(i.node_namespace, i.node_name, bytes(i.endpoint_gid)) for i in self.node.get_publishers_info_by_topic(topic)]
-        self.source.admit(publishers, self.subscription.get_publisher_count(), int(info["source_timestamp"]),
-                          info.get("publication_sequence_number"), time.time_ns())
+        stamp, now = ((int(info["source_timestamp"]), time.time_ns()) if header_stamp_ns is None
+                      else (header_stamp_ns, self.node.get_clock().now().nanoseconds))
+        self.source.admit(publishers, self.subscription.get_publisher_count(), stamp,
+                          info.get("publication_sequence_number"), now)
 
 
 class Reporter:

@@ -13,13 +13,12 @@ import sys
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
-from sensor_msgs.msg import Joy
-from std_msgs.msg import Float64MultiArray
+from sensor_msgs.msg import JointState, Joy
 
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
-from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, validate_observation
+from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, observation_values
 from slim_core.world.world import WorldConfig
 from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, stamp_ns, to_msg
 
@@ -49,7 +48,7 @@ class SafetyMonitorNode(Node):
         self.stamp_policy = StampPolicy(max_age_s=max_age_s)
         self.holding_reported = False
         self.close_gripper = False
-        self.observed_ns: int | None = None  # when the observation commands are judged against arrived
+        self.observed_ns: int | None = None  # the stamp (the state's time) of the observation commands are judged against
         self.request_order = StampOrder("arm command request")
         self.report = Reporter(self)
 
@@ -57,7 +56,7 @@ class SafetyMonitorNode(Node):
         self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
         self.observation_source = SourceCheck(self, rec.OBSERVATION, observation_source, StampPolicy(max_age_s=max_age_s))
         self.observation_source.subscription = self.create_subscription(
-            Float64MultiArray, rec.OBSERVATION, guarded(self.on_observation, self.failed), qos(rec.OBSERVATION))
+            JointState, rec.OBSERVATION, guarded(self.on_observation, self.failed), qos(rec.OBSERVATION))
         self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
         self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
         self.get_logger().info(f"safety_monitor ready: hold after {timeout_s:g} s without commands")
@@ -65,16 +64,17 @@ class SafetyMonitorNode(Node):
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def on_observation(self, msg: Float64MultiArray, info: dict) -> None:
+    def on_observation(self, msg: JointState, info: dict) -> None:
+        stamp = stamp_ns(msg.header.stamp)
         try:
-            self.observation_source.admit(info)
-            obs = validate_observation(msg.data)
+            self.observation_source.admit(info, stamp)
+            obs = observation_values(msg.name, msg.position)
             self.monitor.observe(obs)
         except ValueError as error:  # InvalidMessage, or a state the monitor refuses: it now holds
             self.observed_ns = None
             self.report(m.ERROR, f"dropped observation: {error}")
             return
-        self.observed_ns = self.now_ns()
+        self.observed_ns = stamp
 
     def on_request(self, msg: Joy) -> None:
         now = self.now_ns()

@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 from rcl_interfaces.msg import IntegerRange
 from rclpy.node import Node
-from sensor_msgs.msg import Joy
+from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import Float64MultiArray
 
 from slim_core.learning.policy import SkillPolicy, default_policy_path
@@ -21,7 +21,7 @@ from slim_core.recording import topics as rec
 from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.executor import SkillExecutor
-from slim_core.runtime.validation import InvalidMessage
+from slim_core.runtime.validation import InvalidMessage, observation_values
 from slim_ros.plumbing import Reporter, guarded, parameter_declarer, qos, report_timings, run, to_msg
 
 
@@ -45,7 +45,7 @@ class SkillExecutorNode(Node):
         self.report = Reporter(self)
         # A failing callback sends nothing: the monitor's watchdog then holds the arm.
         failed = lambda reason: self.reject(f"{reason} (no command sent: the monitor holds the arm)")  # noqa: E731
-        self.create_subscription(Float64MultiArray, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
+        self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
         self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
         if list(initial_skill) != [0.0]:
             self._select(initial_skill)
@@ -74,11 +74,11 @@ class SkillExecutorNode(Node):
             return
         self.get_logger().info("skill z = [" + ", ".join(f"{v:+.3f}" for v in z) + "]")
 
-    def on_observation(self, msg: Float64MultiArray) -> None:
+    def on_observation(self, msg: JointState) -> None:
         received = self.get_clock().now().nanoseconds
         began = time.perf_counter()
         try:
-            action = self.executor_core.act(msg.data)
+            action = self.executor_core.act(observation_values(msg.name, msg.position))
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
