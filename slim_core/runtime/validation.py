@@ -91,8 +91,9 @@ class TrustedSource:
     rclpy does not say which publisher sent a message, so the topic as a whole is judged:
     every publisher the graph lists must be the trusted node, exactly one, and the DDS match
     count must agree (a publisher matched before the graph has named it counts as a stranger).
-    Each message's middleware stamps (rclpy's MessageInfo: source timestamp, publication
-    sequence number) must then be fresh and increasing. Node names can be forged by anyone on
+    Each message's stamp (its header stamp where it has one that says when its content was
+    true, as the observation's; else rclpy's MessageInfo source timestamp) and its publication
+    sequence number must then be fresh and increasing. Node names can be forged by anyone on
     the DDS domain: on a real network, SROS2 (DDS-Security) is what authenticates publishers.
     """
 
