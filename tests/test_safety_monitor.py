@@ -11,7 +11,7 @@ from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.skills import sample_skills
 from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, MonitorConfig, PostureDrift, SafetyMonitor, hold_action
 from slim_core.safety import SafetyConfig, indicator
-from slim_core.world.model import JOINT_LOWER
+from slim_core.world.model import FINGER_STROKE, JOINT_LOWER, JOINT_VEL_MAX
 from slim_core.world.world import PandaWorld, WorldConfig
 
 CONFIG = WorldConfig(episode_steps=1000, terminate_on_object_off_table=False)
@@ -134,6 +134,10 @@ def test_the_twin_starts_from_the_observed_state_with_its_velocities():
     np.testing.assert_allclose(twin.observe(), world.observe(), atol=1e-12)
     action = np.array([[0.5, -0.5, 0.2, 0.0, 0.3, 0.0, 1.0]])
     np.testing.assert_allclose(twin.step(action).obs[0, OBS["ee_pos"]], world.step(action).obs[0, OBS["ee_pos"]], atol=1e-5)
+    before = twin.observe()
+    with pytest.raises(ValueError, match="finger_setpoint must be 1 finite values"):
+        twin.set_observed_state(np.arange(1), world.observe(), finger_setpoint=np.array([np.nan]))
+    np.testing.assert_array_equal(twin.observe(), before)  # refused before anything changed
 
 
 # States of `slim bench safety`'s "-ry x1" sequence from start 1 (steps 77 and 83), where the
@@ -185,3 +189,83 @@ def test_the_posture_drift_follows_a_held_arm_into_its_elbow_limit():
     drift = PostureDrift(world.model, CONFIG.gains).path(OBS.get(ELBOW_CREEP_AT_REST, "joint_pos")[None])[0]
     # The predicted path goes at least as deep (the real elbow is stopped by its hard limit).
     assert elbow_margin(drift).min() <= elbow_margin(held).min()
+
+
+# `slim bench safety`'s policy part (seed 1234), skill 25 at step 13: a near-full -z command that the
+# monitor used to replace by a hold ("braking"). After it the tool stops within 3 holds, but the posture
+# term keeps turning joint 3 at up to 0.35 rad/s, above the braked threshold, until the 8th.
+POSTURE_TURN = np.array([
+    -0.07519687665517957, 0.2399034624476959, 0.21067127628513255, -2.1093693371738773,
+    -0.1257337334823857, 2.1514662651837995, 1.641381197798507, 0.07999900643650548,
+    0.21182428447582227, 1.3702641501812705, -0.3284931922259885, 0.7581946710494629,
+    0.007406921427751686, 0.1627241558361643, 0.8942801963018814, 1.863066723838402e-05,
+    0.5717115350512887, 0.06850516874706754, 0.024927597829903392, 0.672334914548153,
+    0.21901087366491653, 0.6723349144410303, -0.21901087351917156, 0.5296130018026879,
+    0.060109744742686454, 0.18867266727625123, 0.06632352125093316, 0.9442725429094301,
+    -0.3142215170915094, -0.07221768088872677, 1.3693872654995258e-10, 9.818777810699258e-11,
+    1.1083383529340976e-15, -2.0417019047446607e-09, 2.8474597217783316e-09, -3.3824004907786684e-17,
+    0.17013510646405133, -0.015972481554657105, -0.4306428729456357, 0.00403386238479056,
+    0.3920979185119442, -1.0206244123794768,
+])
+POSTURE_TURN_COMMAND = np.array([
+    0.2033170610666275, -0.027983613312244415, -0.7197719812393188, 0.03818519786000252,
+    0.22274935245513916, -0.5053262710571289, -1.0,
+])
+
+
+def test_a_joint_the_posture_term_still_turns_after_the_tool_stopped_does_not_make_a_command_unsafe(monitor):
+    monitor.observe(POSTURE_TURN)
+    decision = monitor.decide(POSTURE_TURN_COMMAND)
+    # Before, the twin gave up after 6 holds with the joint still turning at 0.33 rad/s and held.
+    assert decision.kind == FORWARD and decision.fired == ()
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    world.set_observed_state(np.arange(1), POSTURE_TURN[None])
+    entered, _ = run_monitored(world, monitor, lambda obs: POSTURE_TURN_COMMAND[None], 20)
+    assert entered == 0
+
+
+def test_the_safety_bench_plays_every_constant_command_from_two_of_its_eight_start_states():
+    import argparse
+
+    from slim_core.benchmarks.safety import constant_commands, constant_commands_for, register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    starts = parser.parse_args(["safety"]).starts
+    assert starts == 8
+    played_from = {name: [s for s in range(starts) if name in constant_commands_for(s)] for name in constant_commands()}
+    assert len(played_from) == 40 and all(len(s) == 2 for s in played_from.values())
+
+
+# `slim bench safety`'s "noisy 1" sequence from start 1 at step 47: the fingers, commanded open, are
+# blocked at 6.6 cm by the cube and push on it (their servo's set point has run on to the full stroke).
+PUSHING = np.array([
+    0.005773856150537905, 0.8038693402993075, -0.029392289357871706, -1.6792724923780087,
+    0.2192992372395692, 1.9985685931392356, 1.3217839317072526, 0.06566147975576556,
+    -0.3095377023574224, 0.33740134095568197, 0.26841280361956976, 0.37175755502580066,
+    0.7086504632567157, 0.18514443338558143, -1.5845347630563484, -0.12463864811179434,
+    0.5211026655032881, 0.023973144208045284, 0.024912031632361782, -0.5207235280591331,
+    -0.5204823944041952, -0.47861068046485616, -0.47841080776451117, 0.5681982005581191,
+    0.01865802676206064, 0.014216990023945261, 0.011708657835865846, -0.9102472764129015,
+    0.33055231115633865, 0.24909430484011402, 8.205600347323734e-06, -0.0004048540717652824,
+    0.0005448038475620463, 0.015966859183545595, 0.0004866490136440975, 1.999861383634279e-05,
+    0.13395873659953733, 0.0902993530218136, -0.07522763675502601, 1.2911847734740318,
+    -0.526742166194871, 0.6909490216520052,
+])
+PUSHING_COMMAND = np.array([
+    0.1177011265071437, -0.44758813990961177, -0.01975482453989197, -0.5214324327566395,
+    0.7922708405065406, -0.7254890317407554, -1.0,
+])
+
+
+def test_fingers_pushing_on_the_cube_are_predicted_with_their_servo_set_point(monitor):
+    monitor.observe(PUSHING)
+    decision = monitor.decide(PUSHING_COMMAND)
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    world.set_observed_state(np.arange(1), PUSHING[None], finger_setpoint=np.array([FINGER_STROKE]))
+    speeds = np.abs(OBS.get(world.step(decision.action[None]).obs[0], "joint_vel")[:7])
+    # Before, the monitor predicted with the fingers held where they were: it kept 90 % of the
+    # command, and the wrist (joint 6) reached 95.4 % of I(s)'s limit, past the 95 % the monitor
+    # promises (the bench's world, with its solver's warm start, 100.7 %: an unsafe state).
+    limit = JOINT_VEL_MAX * CONFIG.safety.joint_velocity_fraction * monitor.config.speed_fraction
+    assert np.all(speeds <= limit)

@@ -3,13 +3,17 @@
 Plain Python, no ROS: every command goes through ``SafetyMonitor.decide`` and then
 ``PandaWorld.step``, and the world's own indicator (the five constraints) judges each state.
 
-Adversarial sequences, each held for ``steps`` control steps from several start states
-(the reset pose, and poses reached by monitored random motion): each translation axis both
+Adversarial sequences, each held for ``steps`` control steps: each translation axis both
 ways at full, half and a fifth of the range, each rotation axis both ways at full and half,
-the eight translation diagonals, the two full pose diagonals, random commands, and the
-shipped policy with Gaussian noise. ``unsafe_states_entered`` counts steps into an unsafe
-state from a safe one (target 0); the same sequences played without the monitor, from the
-same start states, give the baseline ``unmonitored_unsafe_states_entered``.
+the eight translation diagonals, the two full pose diagonals (the constant commands), random
+commands, and the shipped policy with Gaussian noise. They start from ``starts`` start states,
+each with its own seed: start 0 is the reset pose, start k > 0 the pose ``WARMUP_STEPS``
+monitored random steps from the reset of seed k (a different pose for every sequence). Every
+start plays the random and noisy sequences; the constant commands are dealt out over the
+starts (``constant_commands_for``), so with the default 8 starts each one runs from 2 of them.
+``unsafe_states_entered`` counts steps into an unsafe state from a safe one (target 0); the
+same sequences played without the monitor, from the same start states, give the baseline
+``unmonitored_unsafe_states_entered``.
 
 The shipped policy (``policies/slim/policy.pt``) is then run for ``skills`` skills through the
 monitor: how often it clamps or holds the policy's own commands.
@@ -31,7 +35,7 @@ def register(bench: argparse._SubParsersAction) -> None:
     parser = bench.add_parser("safety", help="adversarial commands through the safety monitor (no ROS)")
     add_common(parser)
     parser.add_argument("--steps", type=int, default=100, help="control steps per sequence and per skill (default 100)")
-    parser.add_argument("--starts", type=int, default=2, help="start states of the adversarial sequences (default 2)")
+    parser.add_argument("--starts", type=int, default=8, help="start states of the adversarial sequences (default 8)")
     parser.add_argument("--skills", type=int, default=100, help="policy skills run through the monitor (default 100)")
     parser.add_argument("--policy", default="", help="policy file (default: the shipped policies/slim/policy.pt)")
     parser.set_defaults(run=lambda args: report(run(args.steps, args.starts, args.skills, args.policy), args.json))
@@ -51,6 +55,18 @@ def constant_commands() -> dict[str, np.ndarray]:
     commands["pose diagonal +"] = np.ones(6)
     commands["pose diagonal -"] = -np.ones(6)
     return commands
+
+
+# The constant commands are dealt out over the starts in this many groups: a start plays one
+# group, so the bench's cost grows with the starts by a quarter of the 40 constant sequences.
+CONSTANT_GROUPS = 4
+WARMUP_STEPS = 30  # monitored random steps from the reset to the start states k > 0
+
+
+def constant_commands_for(start: int) -> dict[str, np.ndarray]:
+    """The constant commands start ``start`` plays: every ``CONSTANT_GROUPS``-th, from the
+    ``start % CONSTANT_GROUPS``-th on (with 8 starts, command i runs from starts i % 4 and i % 4 + 4)."""
+    return dict(list(constant_commands().items())[start % CONSTANT_GROUPS :: CONSTANT_GROUPS])
 
 
 @dataclass
@@ -118,16 +134,16 @@ def run(steps: int = 100, starts: int = 2, skills: int = 100, policy_path: str =
         raise ValueError("steps, starts and skills must be >= 1")
     torch.set_num_threads(1)
     policy = SkillPolicy.load(policy_path or default_policy_path())
-    warmup = 30  # monitored random steps that move the arm to the second and later start states
-    config = WorldConfig(episode_steps=warmup + steps + 1, terminate_on_object_off_table=False)
+    config = WorldConfig(episode_steps=WARMUP_STEPS + steps + 1, terminate_on_object_off_table=False)
     monitor = SafetyMonitor(config)
-    constant = constant_commands()
     n_random, n_noisy = 2, 2
-    n_seq = len(constant) + n_random + n_noisy
+    plans = [constant_commands_for(start) for start in range(starts)]
+    n_seqs = [len(constant) + n_random + n_noisy for constant in plans]
     monitored, unmonitored, policy_tally = Tally(), Tally(), Tally()
-    bar = tqdm(total=starts * n_seq * steps + skills * steps, desc="safety bench", unit="decision", file=sys.stderr)
+    total = sum(n * steps for n in n_seqs) + sum(n * WARMUP_STEPS for n in n_seqs[1:]) + skills * steps
+    bar = tqdm(total=total, desc="safety bench", unit="decision", file=sys.stderr)
 
-    for start in range(starts):
+    for start, (constant, n_seq) in enumerate(zip(plans, n_seqs)):
         rng = np.random.default_rng(start)
         skills_z = sample_skills(n_seq, rng, 0.0)
         gripper = np.where(rng.random(n_seq) < 0.5, 1.0, -1.0)[:, None]
@@ -142,14 +158,15 @@ def run(steps: int = 100, starts: int = 2, skills: int = 100, policy_path: str =
             arm[noisy] = np.clip(acted[:, :6] + step_rng.normal(0, 0.5, (n_noisy, 6)), -1, 1)
             return np.concatenate([arm, gripper], axis=1)
 
-        worlds = []
-        for _ in range(2):  # monitored, then the baseline from the same start states
-            world = PandaWorld(config, n_envs=n_seq, seed=start)
-            if start > 0:
-                play(world, lambda t, obs: np.concatenate(
-                    [np.random.default_rng([start, 10_000 + t]).uniform(-1, 1, (n_seq, 6)), gripper], axis=1),
-                    warmup, monitor)
-            worlds.append(world)
+        # Monitored, and the baseline from the same start state: the warm-up's applied actions
+        # are stepped in both (the world is deterministic), decided once.
+        worlds = [PandaWorld(config, n_envs=n_seq, seed=start) for _ in range(2)]
+        for t in range(WARMUP_STEPS if start > 0 else 0):
+            random = np.random.default_rng([start, 10_000 + t]).uniform(-1, 1, (n_seq, 6))
+            applied = monitored_step(worlds[0], monitor, np.concatenate([random, gripper], axis=1), None)
+            for world in worlds:
+                world.step(applied)
+            bar.update(n_seq)
         play(worlds[0], commands_at, steps, monitor, monitored, bar)
         play(worlds[1], commands_at, steps, None, unmonitored)
 
@@ -163,7 +180,8 @@ def run(steps: int = 100, starts: int = 2, skills: int = 100, policy_path: str =
 
     decide_ms = np.asarray(monitored.decide_s + policy_tally.decide_s) * 1e3
     return {
-        "sequences": starts * n_seq,
+        "sequences": sum(n_seqs),
+        "start_states": starts,
         "steps": monitored.steps,
         "unsafe_states_entered": monitored.entered,
         "unsafe_steps": monitored.unsafe,

@@ -5,8 +5,9 @@ to the observed state, joint and tool velocities included, plays the command for
 control step and then holds, step after step (at least ``min_brake_steps``), until the arm
 has braked. A command is safe when no state of that whole trajectory fires the training
 indicator I(s) (``slim_core.safety``) with tightened thresholds (``MonitorConfig``: the
-margins absorb what the observation does not carry, the finger servo's set point and the
-solver's warm start), and when what a held arm still does afterwards stays clear too: its
+margins absorb what the observation does not carry, the solver's warm start; the finger servos'
+set point, not observed either, is predicted both ways where it matters: ``_finger_setpoints``),
+and when what a held arm still does afterwards stays clear too: its
 remaining velocity carried on for ``settle_s``, and the null-space posture term's drift
 toward the ready pose with the tool held (``PostureDrift``), checked for joint limits and
 self-collision.
@@ -52,6 +53,9 @@ _DEPTH_TOLERANCE = 1e-6
 # An observed tool pose this far from the forward kinematics of the observed joints (m, or
 # quaternion distance) is not a state of this robot: the observation is refused.
 _POSE_TOLERANCE = 1e-3
+# Fingers further than this (m) from where the command sends them: their servo's set point may
+# have run on to the command's end (fingers blocked by a cube or the table, pushing).
+_FINGER_SETPOINT_TOLERANCE = 1e-3
 
 
 def hold_action(close_gripper: bool) -> np.ndarray:
@@ -76,9 +80,11 @@ class MonitorConfig:
     min_brake_steps: int = 3
     """holds always played after the command, braked or not: a slowly drifting arm can still
     reach a contact a step or two later."""
-    max_brake_steps: int = 6
-    """holds played after the command at most (the arm brakes in 2-3); a trajectory whose arm
-    has not braked by then is unsafe."""
+    max_brake_steps: int = 12
+    """holds played after the command at most; a trajectory whose arm has not braked by then is
+    unsafe. The tool brakes in 2-3, but with the tool standing the posture term can still turn a
+    joint faster than ``braked_joint_speed`` for a few more (peaking about 0.2 s after the command,
+    settling in 0.3-0.4 s): the twin plays those holds too rather than give up on the command."""
     braked_joint_speed: float = 0.3
     """the arm counts as braked when every joint is slower than this (rad/s: the posture
     term may still turn the joints while the tool stands) ..."""
@@ -121,6 +127,13 @@ class Trajectories:
     posture drift (m or rad; left at 0 once a trajectory fired a speed limit: it is unsafe anyway)."""
     unbraked: np.ndarray
     """(K,) bool: no constraint fired, but the arm was still moving after ``max_brake_steps`` holds."""
+
+    @staticmethod
+    def worst(paths: list["Trajectories"]) -> "Trajectories":
+        """The same K candidates predicted under several assumptions: what any of them ran into."""
+        return Trajectories({name: np.logical_or.reduce([p.fired[name] for p in paths]) for name in paths[0].fired},
+                            {name: np.max([p.depth[name] for p in paths], axis=0) for name in paths[0].depth},
+                            np.logical_or.reduce([p.unbraked for p in paths]))
 
 
 class PostureDrift:
@@ -201,13 +214,14 @@ class BrakingPredictor:
         return max(float(np.linalg.norm(OBS.get(obs, "ee_pos") - OBS.get(kinematic, "ee_pos"))),
                    float(min(np.linalg.norm(quat - kquat), np.linalg.norm(quat + kquat))))
 
-    def rollout(self, obs: np.ndarray, actions: np.ndarray) -> Trajectories:
-        """obs (42,), actions (K, 7) -> what each trajectory ran into.
+    def rollout(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None) -> Trajectories:
+        """obs (42,), actions (K, 7) -> what each trajectory ran into; the finger servos start from
+        ``finger_setpoint`` (K,) (m per finger), or hold the fingers where they are.
 
         A trajectory that fires a speed limit or goes non-finite is unsafe whatever else it does:
         it is not looked at further, and the rollout ends early once every one is."""
         world, cfg = self.world, self.monitor
-        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0))
+        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0), finger_setpoint)
         holds = np.zeros_like(actions)
         holds[:, GRIPPER] = np.where(actions[:, GRIPPER] > 0, 1.0, -1.0)
         fired = {name: np.zeros(len(actions), dtype=bool) for name in CONSTRAINTS}
@@ -399,7 +413,8 @@ class SafetyMonitor:
     def _judge(self, observed: _Observed, predictor: BrakingPredictor, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
         """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
         try:
-            paths = predictor.rollout(observed.obs, candidates)
+            paths = Trajectories.worst([predictor.rollout(observed.obs, candidates, setpoint)
+                                        for setpoint in self._finger_setpoints(observed.obs, candidates)])
         except (ValueError, FloatingPointError):  # the twin refused the state: nothing is known to be safe
             everything = np.ones(len(candidates), dtype=bool)
             return everything, {name: everything for name in (*CONSTRAINTS, "braking")}
@@ -411,6 +426,16 @@ class SafetyMonitor:
             # twin's own indicator fired (its contact sensor, for self-collision).
             fired[name] = deeper if observed.depth[name] > 0 else fired[name] | deeper
         return np.logical_or.reduce(list(fired.values())), fired
+
+    @staticmethod
+    def _finger_setpoints(obs: np.ndarray, candidates: np.ndarray) -> list[np.ndarray | None]:
+        """The finger servos' set points to predict (K, 7) candidates from: the observation does not
+        carry it. Held where the fingers are, and, where they are away from where the command sends
+        them, also at the command's end: the set point runs there at the finger speed whether the
+        fingers follow or are blocked (then they push on the cube, and the arm moves otherwise)."""
+        commanded = np.where(candidates[:, GRIPPER] > 0, 0.0, panda.FINGER_STROKE)
+        held = OBS.get(obs, "joint_pos")[7] / 2
+        return [None, commanded] if np.any(np.abs(commanded - held) > _FINGER_SETPOINT_TOLERANCE) else [None]
 
     @staticmethod
     def _hold(close_gripper: bool, current: dict[str, bool], fired: tuple[str, ...], reason: str = "") -> Decision:

@@ -378,24 +378,28 @@ class PandaWorld:
             self._qvel[np.ix_(ids, vadr + np.arange(6))] = 0.0
         self._batch.forward(ids, stage=_STAGE_VEL)
 
-    def set_observed_state(self, ids: np.ndarray, obs: np.ndarray) -> None:
+    def set_observed_state(self, ids: np.ndarray, obs: np.ndarray, finger_setpoint: np.ndarray | None = None) -> None:
         """Place the worlds ``ids`` in the state that (len(ids), 42) observations describe.
 
         Arm joints and velocities as observed, each finger at half the opening, the active
         cube at its observed pose and velocity; the finger servos hold the fingers where they
-        are. For models of the robot that start from what a sensor reports (the safety
+        are, or aim at ``finger_setpoint`` (len(ids),) per finger (m), which the observation does
+        not carry. For models of the robot that start from what a sensor reports (the safety
         monitor's twin); cubes other than the active one keep their poses.
         """
         ids = np.asarray(ids, dtype=np.int64)
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape != (len(ids), OBS_DIM) or not np.all(np.isfinite(obs)):
             raise ValueError(f"observations must be finite with shape {(len(ids), OBS_DIM)}, got {obs.shape}")
+        setpoint = None if finger_setpoint is None else np.asarray(finger_setpoint, dtype=np.float64)
+        if setpoint is not None and (setpoint.shape != (len(ids),) or not np.all(np.isfinite(setpoint))):
+            raise ValueError(f"finger_setpoint must be {len(ids)} finite values, got shape {setpoint.shape}")
         joint_pos, joint_vel = OBS.get(obs, "joint_pos"), OBS.get(obs, "joint_vel")
         self._qpos[np.ix_(ids, self._arm_qpos)] = joint_pos[:, :7]
         self._qvel[np.ix_(ids, self._arm_dof)] = joint_vel[:, :7]
         self._qpos[np.ix_(ids, self._finger_qpos)] = joint_pos[:, 7:] / 2
         self._qvel[np.ix_(ids, self._finger_dof)] = joint_vel[:, 7:] / 2
-        self._ctrl[np.ix_(ids, self._finger_actuators)] = joint_pos[:, 7:] / 2
+        self._ctrl[np.ix_(ids, self._finger_actuators)] = joint_pos[:, 7:] / 2 if setpoint is None else setpoint[:, None]
         cube_q, cube_v = self._cube_qpos[self._active[ids]], self._cube_dof[self._active[ids]]
         quat = OBS.get(obs, "object_quat") / np.linalg.norm(OBS.get(obs, "object_quat"), axis=-1, keepdims=True)
         self._qpos[ids[:, None], cube_q[:, None] + np.arange(3)] = OBS.get(obs, "object_pos")
