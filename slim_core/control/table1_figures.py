@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from slim_core.control.table1 import Row
+from slim_core.learning.curves import save_figure
 from slim_core.tasks.position import RESTING_Z
 
 _VIEWS = (((0, 1), ("x (m)", "y (m)"), "from above"), ((0, 2), ("x (m)", "z (m)"), "from the side"))
@@ -44,10 +45,7 @@ def plot_row(row: Row, path: Path, success_distance: float = 0.05, title: str = 
         f"points {s['points_success_mean']:.2f} +- {s['points_success_std']:.2f}, max distance {s['max_distance_m_mean']:.3f} m, safety {s['safety_rate']:.2f} %",
         fontsize=10,
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def _origin(start: np.ndarray) -> np.ndarray:

@@ -71,11 +71,7 @@ def plot_training_curves(run_dir: str | Path, out: str | Path | None = None) -> 
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.suptitle(f"{run_dir.resolve().name}: {len(steps)} iterations, {steps[-1]:.2f}M env steps", fontsize=10)
-    out = Path(out) if out is not None else run_dir / "training.png"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out if out is not None else run_dir / "training.png", dpi=110)
 
 
 def success_curve(run_dirs: list[str | Path], points: int = 50, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -120,11 +116,7 @@ def plot_downstream(groups: dict[str, list[str | Path]], baselines: dict[str, fl
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     ax.set_title(title or "downstream task: success rate against env steps", fontsize=10)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_coverage_safety(values: dict[str, dict[str, list[float]]], out: str | Path, title: str = "") -> Path:
@@ -152,8 +144,15 @@ def plot_coverage_safety(values: dict[str, dict[str, list[float]]], out: str | P
         ax.set(title=panel_title, ylabel=ylabel, xlim=(0.4, len(names) + 0.6))
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(title or "Coverage and Safety", fontsize=10)
+    return save_figure(fig, out)
+
+
+def save_figure(fig, out: str | Path, dpi: int = 120) -> Path:
+    """Write ``fig`` to ``out`` (its folder made as needed) and free it."""
+    import matplotlib.pyplot as plt
+
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    fig.savefig(out, dpi=dpi)
     plt.close(fig)
     return out

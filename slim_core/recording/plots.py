@@ -21,6 +21,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from slim_core import metrics  # noqa: E402
+from slim_core.learning.curves import save_figure  # noqa: E402
 from slim_core.recording import messages  # noqa: E402
 from slim_core.recording import topics as T  # noqa: E402
 from slim_core.recording.bag import BagReader  # noqa: E402
@@ -122,8 +123,4 @@ def plot_trajectories(segments: Sequence[Segment], path: Path, title: str = "") 
         fig.colorbar(mappable, ax=axes, label=f"skill index (one colour per skill, {n_skills} skills)", shrink=0.8)
     if title:
         fig.suptitle(title, fontsize=10)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
