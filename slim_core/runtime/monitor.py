@@ -128,12 +128,13 @@ class Trajectories:
     unbraked: np.ndarray
     """(K,) bool: no constraint fired, but the arm was still moving after ``max_brake_steps`` holds."""
 
-    @staticmethod
-    def worst(paths: list["Trajectories"]) -> "Trajectories":
-        """The same K candidates predicted under several assumptions: what any of them ran into."""
-        return Trajectories({name: np.logical_or.reduce([p.fired[name] for p in paths]) for name in paths[0].fired},
-                            {name: np.max([p.depth[name] for p in paths], axis=0) for name in paths[0].depth},
-                            np.logical_or.reduce([p.unbraked for p in paths]))
+    def worst(self, variants: int) -> "Trajectories":
+        """V x K rows, the same K candidates predicted under V assumptions (variant-major) -> K rows:
+        what any of the variants ran into."""
+        split = lambda rows: rows.reshape(variants, -1)  # noqa: E731
+        return Trajectories({name: split(v).any(axis=0) for name, v in self.fired.items()},
+                            {name: split(v).max(axis=0) for name, v in self.depth.items()},
+                            split(self.unbraked).any(axis=0))
 
 
 class PostureDrift:
@@ -153,10 +154,11 @@ class PostureDrift:
 
     def __init__(self, model: mujoco.MjModel, gains: OscGains) -> None:
         self._model, self._data = model, mujoco.MjData(model)
-        self._damping = gains.singularity_damping * np.eye(6)  # the controller's, on J M^-1 J^T
+        self._damping = gains.singularity_regularizer  # the controller's, on J M^-1 J^T
         joint = lambda name: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)  # noqa: E731
         arm = [joint(name) for name in panda.ARM_JOINTS]
         self._arm_qpos, self._arm_dof = model.jnt_qposadr[arm], model.jnt_dofadr[arm]
+        self._arm_block = np.ix_(self._arm_dof, self._arm_dof)
         self._finger_qpos = model.jnt_qposadr[[joint(name) for name in panda.FINGER_JOINTS]]
         self._tcp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, panda.TCP_SITE)
         self._jac = np.zeros((6, model.nv))
@@ -172,7 +174,7 @@ class PostureDrift:
         mujoco.mj_crb(m, d)
         mujoco.mj_fullM(m, d, self._mass)
         mujoco.mj_jacSite(m, d, self._jac[:3], self._jac[3:], self._tcp)
-        return self._jac[:, self._arm_dof].copy(), self._mass[np.ix_(self._arm_dof, self._arm_dof)]
+        return self._jac[:, self._arm_dof], self._mass[self._arm_block]
 
     def path(self, joint_pos: np.ndarray) -> np.ndarray:
         """(K, 8) arm angles + gripper opening -> (K, STEPS, 8): the flow at s = STEP, 2 STEP, ..."""
@@ -200,7 +202,8 @@ class BrakingPredictor:
         # The twin never ends an episode by itself, and judges with the tightened thresholds.
         twin = replace(config, n_cubes=1, safety=monitor.limits(config.safety), episode_steps=2**62,
                        terminate_on_object_off_table=False)
-        self.world = PandaWorld(twin, n_envs=n_candidates, seed=0)
+        # A command and its second finger set point are too little physics to split over threads.
+        self.world = PandaWorld(twin, n_envs=n_candidates, seed=0, n_threads=1 if n_candidates <= 2 else 0)
         self.monitor = monitor
         self._rows = np.arange(n_candidates)
         self._self_collision = SelfCollisionChecker(self.world.model)
@@ -324,9 +327,12 @@ class SafetyMonitor:
         self.config = config
         self._world_config = world_config
         self._checker = SafetyChecker(world_config.safety)
-        self._requested = BrakingPredictor(world_config, 1, config)
         self.scales = np.linspace(1.0, 0.0, config.clamp_levels)[1:-1]  # 0.9, ..., 0.1: tried after 1.0
-        self._grid = BrakingPredictor(world_config, len(self.scales), config) if len(self.scales) else None
+        # One twin per batch size: the requested command or the clamp grid, under one finger set
+        # point or both (``_finger_setpoints``), each batch played in one rollout.
+        self._predictors = {rows: BrakingPredictor(world_config, rows, config)
+                            for k in {1, len(self.scales)} - {0} for rows in (k, 2 * k)}
+        self._requested = self._predictors[1]
         self._self_collision = SelfCollisionChecker(self._requested.world.model)
         self._observed: _Observed | None = None
 
@@ -373,14 +379,14 @@ class SafetyMonitor:
             return self._hold(close, {}, (), "no valid observation to judge the command against")
         if action.shape != (ACTION_DIM,) or not np.all(np.isfinite(action)):
             return self._hold(close, observed.current, (), f"command is not {ACTION_DIM} finite values")
-        unsafe, fired = self._judge(observed, self._requested, action[None])
+        unsafe, fired = self._judge(observed, action[None])
         names = tuple(name for name in (*CONSTRAINTS, "braking") if fired[name][0])
         if not unsafe[0]:
             return Decision(FORWARD, action.copy(), 1.0, observed.current, names)
-        if self._grid is not None:
+        if len(self.scales):
             candidates = np.repeat(action[None], len(self.scales), axis=0)
             candidates[:, ARM] *= self.scales[:, None]
-            unsafe, _ = self._judge(observed, self._grid, candidates)
+            unsafe, _ = self._judge(observed, candidates)
             safe = np.flatnonzero(~unsafe)
             if safe.size:
                 k = int(safe[0])
@@ -406,15 +412,16 @@ class SafetyMonitor:
         arm /= max(np.abs(arm).max(), 1e-12)
         candidates = np.repeat(hold_action(close_gripper)[None], len(self.scales), axis=0)
         candidates[:, ARM] = self.scales[::-1, None] * arm  # smallest first
-        unsafe, _ = self._judge(observed, self._grid, candidates)
+        unsafe, _ = self._judge(observed, candidates)
         safe = np.flatnonzero(~unsafe)
         return candidates[int(safe[0])] if safe.size else None
 
-    def _judge(self, observed: _Observed, predictor: BrakingPredictor, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
+    def _judge(self, observed: _Observed, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
         """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
+        setpoints = self._finger_setpoints(observed.obs, candidates)
+        rows = np.tile(candidates, (len(setpoints), 1))
         try:
-            paths = Trajectories.worst([predictor.rollout(observed.obs, candidates, setpoint)
-                                        for setpoint in self._finger_setpoints(observed.obs, candidates)])
+            paths = self._predictors[len(rows)].rollout(observed.obs, rows, np.concatenate(setpoints)).worst(len(setpoints))
         except (ValueError, FloatingPointError):  # the twin refused the state: nothing is known to be safe
             everything = np.ones(len(candidates), dtype=bool)
             return everything, {name: everything for name in (*CONSTRAINTS, "braking")}
@@ -428,14 +435,14 @@ class SafetyMonitor:
         return np.logical_or.reduce(list(fired.values())), fired
 
     @staticmethod
-    def _finger_setpoints(obs: np.ndarray, candidates: np.ndarray) -> list[np.ndarray | None]:
-        """The finger servos' set points to predict (K, 7) candidates from: the observation does not
-        carry it. Held where the fingers are, and, where they are away from where the command sends
-        them, also at the command's end: the set point runs there at the finger speed whether the
-        fingers follow or are blocked (then they push on the cube, and the arm moves otherwise)."""
+    def _finger_setpoints(obs: np.ndarray, candidates: np.ndarray) -> list[np.ndarray]:
+        """The finger servos' set points (each (K,), m per finger) to predict (K, 7) candidates from: the
+        observation does not carry it. Held where the fingers are, and, where they are away from where
+        the command sends them, also at the command's end: the set point runs there at the finger speed
+        whether the fingers follow or are blocked (then they push on the cube, and the arm moves otherwise)."""
         commanded = np.where(candidates[:, GRIPPER] > 0, 0.0, panda.FINGER_STROKE)
-        held = OBS.get(obs, "joint_pos")[7] / 2
-        return [None, commanded] if np.any(np.abs(commanded - held) > _FINGER_SETPOINT_TOLERANCE) else [None]
+        held = np.full(len(candidates), OBS.get(obs, "joint_pos")[7] / 2)
+        return [held, commanded] if np.any(np.abs(commanded - held) > _FINGER_SETPOINT_TOLERANCE) else [held]
 
     @staticmethod
     def _hold(close_gripper: bool, current: dict[str, bool], fired: tuple[str, ...], reason: str = "") -> Decision:

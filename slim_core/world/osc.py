@@ -18,6 +18,7 @@ compensated by MuJoCo itself (body ``gravcomp``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -38,6 +39,22 @@ class OscGains:
     def __post_init__(self) -> None:
         if min(self.position, self.orientation, self.posture) <= 0:
             raise ValueError("OSC stiffnesses must be positive")
+
+    # Derived once per gains: a torque update runs 5 times a control step, per world and per twin.
+    @cached_property
+    def task_stiffness(self) -> np.ndarray:
+        """(6,) Kp on position and orientation error."""
+        return np.array([self.position] * 3 + [self.orientation] * 3)
+
+    @cached_property
+    def task_damping(self) -> np.ndarray:
+        """(6,) Kd, critical: 2 sqrt(Kp)."""
+        return 2.0 * np.sqrt(self.task_stiffness)
+
+    @cached_property
+    def singularity_regularizer(self) -> np.ndarray:
+        """(6, 6) added to J M^-1 J^T before inversion."""
+        return self.singularity_damping * np.eye(6)
 
 
 def orientation_error(goal: np.ndarray, current: np.ndarray) -> np.ndarray:
@@ -62,11 +79,10 @@ def osc_torques(
 ) -> np.ndarray:
     """Joint torques (N, 7) from J (N,6,7), M (N,7,7), q, qdot (N,7), pose error and reference twist (N,6),
     the posture q0 (7,) and the joints' viscous damping D (7,)."""
-    kp = np.array([gains.position] * 3 + [gains.orientation] * 3)
-    kd = 2.0 * np.sqrt(kp)
+    kp, kd = gains.task_stiffness, gains.task_damping
     jt = jacobian.transpose(0, 2, 1)
     minv_jt = np.linalg.solve(mass, jt)  # M^-1 J^T, (N, 7, 6)
-    lam = np.linalg.inv(jacobian @ minv_jt + gains.singularity_damping * np.eye(6))
+    lam = np.linalg.inv(jacobian @ minv_jt + gains.singularity_regularizer)
     twist = np.einsum("nij,nj->ni", jacobian, qvel)
     force = np.einsum("nij,nj->ni", lam, kp * pose_error + kd * (reference_twist - twist))
     posture_acc = gains.posture * (posture - qpos) - 2.0 * np.sqrt(gains.posture) * qvel
@@ -80,4 +96,8 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis (np.cross's axis handling costs more than the maths here)."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
+    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
+    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
+    return out
