@@ -60,7 +60,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     follow_parser = commands.add_parser("follow", help="start the graph, follow one Table I row, print its metrics from the bag")
     follow_parser.add_argument("name", help="trajectory name or its Table I row (1-6), or an arrangement: line, pyramid (three cubes)")
     follow_parser.add_argument("--json", action="store_true", help="print the metrics as one JSON line last")
-    follow_parser.add_argument("--real-time", action="store_true", help="step at 20 Hz wall time (default: lockstep, as fast as the graph answers)")
+    follow_parser.add_argument("--real-time", action="store_true",
+                               help="step at 20 Hz wall time (default: deterministic lockstep, as fast as the graph answers)")
     follow_parser.add_argument("--seed", type=int, default=0, help="world seed: the cube's start (default 0)")
     follow_parser.add_argument("--policy", default="", help="skill policy file (default: policies/slim/policy.pt; needs phi)")
     follow_parser.add_argument("--steps-per-point", type=int, default=100, help="control steps per waypoint before it is missed (default 100)")
@@ -177,14 +178,20 @@ def follow(args: argparse.Namespace) -> int:
     reexec_confined()  # a private namespace: a `slim ros run` elsewhere is not disturbed
 
     policy = {"policy_path": args.policy}
+    # Lockstep: every node answers state t only once what decides its answer is in, in simulated
+    # time (slim_core.runtime.lockstep); the recorder keeps wall-clock receipt times.
+    lockstep = {} if args.real_time else {"lockstep": True, "use_sim_time": True}
+    sim_time = {} if args.real_time else {"use_sim_time": True}
     overrides = {
         "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 0,
-                      "n_cubes": N_CUBES if arrangement else 1},
-        "skill_executor": policy,
-        "hrl_controller": {**policy, "steps_per_selection": args.steps_per_selection},
-        "waypoint_planner": {"waypoint_timeout_s": args.steps_per_point / CONTROL_HZ},
+                      "n_cubes": N_CUBES if arrangement else 1, "lockstep": not args.real_time, "publish_clock": not args.real_time},
+        "skill_executor": {**policy, **lockstep},
+        "safety_monitor": lockstep,
+        "hrl_controller": {**policy, "steps_per_selection": args.steps_per_selection, **lockstep},
+        "waypoint_planner": {"waypoint_timeout_s": args.steps_per_point / CONTROL_HZ, **sim_time},
         "recorder": {"output_dir": str(bag)},
     }
+    sender_clock = [] if args.real_time else ["--ros-args", "-p", "use_sim_time:=true"]
     graph = Graph(Path(args.log_dir), overrides=overrides)
     signal.signal(signal.SIGTERM, _interrupt)
     try:
@@ -192,7 +199,8 @@ def follow(args: argparse.Namespace) -> int:
         graph.wait_ready()
         if "unavailable" in graph.log("hrl_controller"):
             raise RuntimeError(graph.log("hrl_controller").split("ready: ")[-1].strip())
-        sent = subprocess.run([sys.executable, "-m", "slim_ros.sender", "arrange" if arrangement else "waypoints", name], env=node_environment(),
+        sent = subprocess.run([sys.executable, "-m", "slim_ros.sender", "arrange" if arrangement else "waypoints", name, *sender_clock],
+                              env=node_environment(),
                               capture_output=True, text=True, timeout=60)
         if sent.returncode != 0:
             raise RuntimeError(sent.stderr.strip())

@@ -182,7 +182,8 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         for i, monitor in enumerate(monitors):
             monitor.observe(obs[i])
             decision = monitor.decide(actions[i])
-            actions[i], record.monitor_decisions[i, t] = decision.action, decision.kind
+            # As the graph sends it: sensor_msgs/Joy axes are float32 (the policy's actions already are).
+            actions[i], record.monitor_decisions[i, t] = decision.action.astype(np.float32), decision.kind
         result = world.step(actions)
         ended = result.terminated | result.truncated
         poses = world.object_poses()

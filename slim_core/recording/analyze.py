@@ -96,9 +96,10 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
     is the stamp of the /slim/object_poses message the planner judged, and its values say which
     point it pursued and which cube; the waypoints are the plan's /slim/plan message (the n-th
     is plan n). So the arrays are exactly those the planner itself saw, and the metrics equal its
-    own numbers. Safety: the latest /slim/safety verdict received at or before that pose (the
-    monitor judges a state when it answers a command: steps before its first verdict of the
-    run take that first verdict).
+    own numbers. Safety: the monitor's verdict on the state the step led to (/slim/safety is
+    stamped with the state it judged, which it judges when it answers that state's command, as
+    a plain-Python run's I(s') after the step); a step whose state no command answered (a plan's
+    last, usually) takes the latest verdict before it, steps before the first verdict that one.
     A plan never spans a world reset (the planner ends it), so no path is joined across one.
     """
     bag.require([T.PLANNER_STATUS, T.PLAN, T.OBJECT_POSES, T.SAFETY])
@@ -115,14 +116,14 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
     if not steps or plan > len(plans):
         raise BagError(f"{bag.mcap_path}: plan {plan} has no recorded steps or no {T.PLAN} message")
     waypoints = np.array([messages.point_to_array(p.pose.position) for p in plans[plan - 1][1].poses])
-    cubes = {messages.stamp_to_ns(msg.header.stamp): (received, msg) for received, msg in bag.decoded(T.OBJECT_POSES)}
+    cubes = {messages.stamp_to_ns(msg.header.stamp): msg for _, msg in bag.decoded(T.OBJECT_POSES)}
     missing = [stamp for stamp, *_ in steps if stamp not in cubes]
     if missing:
         raise BagError(f"{bag.mcap_path}: {len(missing)} judged steps have no {T.OBJECT_POSES} message with their stamp")
-    positions = np.array([messages.pose_to_array(cubes[stamp][1].poses[cube])[:3] for stamp, _, _, cube in steps])
+    positions = np.array([messages.pose_to_array(cubes[stamp].poses[cube])[:3] for stamp, _, _, cube in steps])
     safety = bag.decoded(T.SAFETY)
-    verdict = np.searchsorted(np.array([s for s, _ in safety], dtype=np.int64),
-                              np.array([cubes[stamp][0] for stamp, *_ in steps], dtype=np.int64), side="right") - 1
+    verdict = np.searchsorted(np.array([messages.stamp_to_ns(msg.header.stamp) for _, msg in safety], dtype=np.int64),
+                              np.array([stamp for stamp, *_ in steps], dtype=np.int64), side="right") - 1
     if not safety:
         raise BagError(f"{bag.mcap_path}: no {T.SAFETY} message: the monitor judged no state")
     flags = [messages.safety_from_diagnostics(safety[i][1]) for i in np.maximum(verdict, 0)]
@@ -130,7 +131,7 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
     run = RunArrays(positions, np.array([u for u, _ in flags], dtype=bool), constraints, n_skills=bag.counts().get(T.SKILL, 0))
     run.waypoints, run.waypoint_index = waypoints, np.array([pursued for _, _, pursued, _ in steps])
     run.active_object = np.array([cube for *_, cube in steps])
-    run.final_cubes = np.array([messages.pose_to_array(p)[:3] for p in cubes[steps[-1][0]][1].poses])
+    run.final_cubes = np.array([messages.pose_to_array(p)[:3] for p in cubes[steps[-1][0]].poses])
     return run
 
 

@@ -123,9 +123,11 @@ RUNTIME_TOPICS: dict[str, Topic] = {
         Topic(PLAN, "nav_msgs/msg/Path", _STREAM, "once per plan", "waypoint_planner",
               "the plan the planner accepted, point by point (for an arrangement: every cube's path, in order)"),
         Topic(PLANNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "waypoint_planner",
-              "state (idle, active, reached, failed), current waypoint, points reached, missed points, max distance"),
+              "state (idle, active, reached, failed), current waypoint, points reached, missed points, max distance, "
+              "goals published; stamped with the cube poses judged"),
         Topic(CONTROLLER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "hrl_controller",
-              "state (idle, active, reached, failed), distance to the goal, current skill z"),
+              "state (idle, active, reached, failed), distance to the goal, current skill z, skills published; "
+              "stamped with the observation answered"),
     )
 }
 MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in (*TOPICS.values(), *RUNTIME_TOPICS.values())}))

@@ -10,6 +10,11 @@ after a step is answered without waiting for the next one). States:
   reached  the cube is at the goal (5 cm; 20 degrees up to symmetry for ``task`` orientation):
            no skill, the arm holds
   failed   the goal was not reached within ``goal_timeout_steps`` (0 = never times out)
+
+In lockstep (``slim_core.runtime.lockstep``) the controller is the rollout's: ``turn`` answers
+observation t with the goals the planner set after judging it, and ``stop_at_goal`` is off, as
+the planner alone judges points (a stop at a goal the planner has not yet counted would leave
+the world waiting for a command).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ STOP = np.zeros(0)
 
 class ControllerLoop:
     def __init__(self, selector: SkillSelector, steps_per_selection: int, goal_timeout_steps: int = 0,
-                 task: str = "position") -> None:
+                 task: str = "position", stop_at_goal: bool = True) -> None:
         if steps_per_selection < 1 or goal_timeout_steps < 0:
             raise ValueError("steps_per_selection must be >= 1 and goal_timeout_steps >= 0")
         if task not in ("position", "orientation"):
@@ -40,6 +45,7 @@ class ControllerLoop:
         self.steps_per_selection = steps_per_selection
         self.goal_timeout_steps = goal_timeout_steps
         self.task = task
+        self.stop_at_goal = stop_at_goal
         self.goal: Goal | None = None
         self.state = IDLE
         self.distance: float | None = None
@@ -56,7 +62,7 @@ class ControllerLoop:
         self._steps_on_goal, self._since_selection = 0, self.steps_per_selection
         if self.obs is None:
             return None
-        if self._reached(self.obs):
+        if self._reached(self.obs) and self.stop_at_goal:
             self.state = REACHED
             return self._stop()
         return self._select(self.obs)
@@ -71,7 +77,7 @@ class ControllerLoop:
         obs = self.obs = validate_observation(values)
         if self.state != ACTIVE:
             return None
-        if self._reached(obs):
+        if self._reached(obs) and self.stop_at_goal:
             self.state = REACHED
             return self._stop()
         if self.goal_timeout_steps and self._steps_on_goal >= self.goal_timeout_steps:
@@ -82,6 +88,17 @@ class ControllerLoop:
             self._since_selection += 1
             return None
         return self._select(obs)
+
+    def turn(self, values, first: bool, goals: list[Goal]) -> list[np.ndarray]:
+        """Lockstep: observation t (``first``: not answered before) and the goals the planner set
+        after judging t -> the skill messages to publish now, in order. As in the rollout, a new goal
+        is chosen for on observation t itself, with no step for the goal it replaces."""
+        if goals:
+            self.obs = validate_observation(values)
+            skills = [self.set_goal(goal) for goal in goals]
+        else:
+            skills = [self.step(values)] if first else []
+        return [skill for skill in skills if skill is not None]
 
     def _target(self) -> np.ndarray:
         return self.goal.orientation if self.task == "orientation" else self.goal.position

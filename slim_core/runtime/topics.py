@@ -49,7 +49,7 @@ GRAPH: tuple[Link, ...] = (
     Link(_topic(rec.ACTIVE_CUBE), (PLANNER, "user"), (SIM, RECORDER)),
     Link(_topic(rec.PLAN), (PLANNER,), (RECORDER,)),
     Link(_topic(rec.PLANNER_STATUS), (PLANNER,), (CONTROLLER, RECORDER)),
-    Link(_topic(rec.CONTROLLER_STATUS), (CONTROLLER,), (RECORDER,)),
+    Link(_topic(rec.CONTROLLER_STATUS), (CONTROLLER,), (EXECUTOR, RECORDER)),  # the executor in lockstep only
 )
 LINKS: dict[str, Link] = {link.topic.name: link for link in GRAPH}
 

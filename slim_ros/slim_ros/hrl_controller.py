@@ -7,6 +7,10 @@ frame world), /slim/waypoints (an empty Path cancels) and the planner's status (
 ended stops the skill). Publishes its state on /slim/controller_status every observation and
 an empty z when it stops (the executor then sends nothing and the arm holds).
 
+With ``lockstep`` it answers each observation only once the planner's verdict on it (its status,
+stamped with the state it judged) and every goal that verdict counts are in, and stamps its own
+status with that state and the number of skills it has published (``slim_core.runtime.lockstep``).
+
 A controller that cannot be built (e.g. a skills file without phi) does not stop the graph:
 the node reports why on /diagnostics and refuses goals with that reason.
 """
@@ -30,7 +34,8 @@ from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.controller_loop import ControllerLoop
-from slim_core.runtime.goals import GoalRules, validate_goal
+from slim_core.runtime.goals import Goal, GoalRules, validate_goal
+from slim_core.runtime.lockstep import Turn, Turns
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_values
 from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
@@ -58,6 +63,10 @@ class HrlControllerNode(Node):
         torch.set_num_threads(declare("torch_threads", 1, "CPU threads for the selector",
                                       integer_range=[IntegerRange(from_value=1, to_value=64)]))
         self.stats_path = declare("stats_path", "", "write goal-to-skill latencies (ms percentiles) as JSON here on shutdown")
+        lockstep = declare("lockstep", False, "answer each observation only after the planner's verdict on it and the goals "
+                           "it counts (deterministic; needs waypoint_planner, panda_sim's lockstep and use_sim_time)")
+        self.turns = Turns() if lockstep else None
+        self.skills_published = 0  # counted on the status: in lockstep the executor waits for as many
         self.rules = GoalRules(frames=frames, stamp=StampPolicy(max_age_s=max_age_s, max_future_s=0.5))
         self.goal_stamp_ns: int | None = None  # the pending goal's stamp until its first skill is out
         self.goal_to_skill_s: list[float] = []
@@ -71,7 +80,7 @@ class HrlControllerNode(Node):
         try:
             spec = controller if controller != "hrl" else f"hrl:{hrl_policy_path}"
             selector = make_selector(spec, self._load_policy(policy_path), task)
-            self.loop = ControllerLoop(selector, steps, round(timeout_s * control_hz), task)
+            self.loop = ControllerLoop(selector, steps, round(timeout_s * control_hz), task, stop_at_goal=not lockstep)
         except (ValueError, FileNotFoundError) as error:
             self.unavailable = f"controller {controller!r} unavailable: {error}"
             self.reject(self.unavailable)
@@ -79,7 +88,7 @@ class HrlControllerNode(Node):
         self.create_subscription(PoseStamped, rec.GOAL, self.on_goal, qos(rec.GOAL))
         self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
         self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
-        self.description = f"{controller}, task {task}, K = {steps}" + (f" ({self.unavailable})" if self.unavailable else "")
+        self.description = f"{controller}, task {task}, K = {steps}" + (", lockstep" if lockstep else "") + (f" ({self.unavailable})" if self.unavailable else "")
         # "ready" once the executor hears /slim/skill: a skill published before that would be lost.
         ready_when_matched(self, [self.pub_skill], f"hrl_controller ready: {self.description}")
 
@@ -91,25 +100,40 @@ class HrlControllerNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def on_goal(self, msg: PoseStamped) -> None:
+        goal = self.validated_goal(msg)
+        if self.turns is not None:
+            self.turns.message(goal)  # a rejected goal counts too: the planner's count is of messages
+            self.take_turns()
+        elif goal is not None:
+            self.publish_skill(self.loop.set_goal(goal))
+
+    def validated_goal(self, msg: PoseStamped) -> Goal | None:
         if self.loop is None:
             self.reject(f"rejected goal: {self.unavailable}")
-            return
+            return None
         try:
             pose = m.pose_to_array(msg.pose)
             goal = validate_goal(pose[:3], pose[3:], frame_id=msg.header.frame_id, stamp_ns=stamp_ns(msg.header.stamp),
                                  now_ns=self.get_clock().now().nanoseconds, rules=self.rules)
         except ValueError as error:  # InvalidMessage included
             self.reject(f"rejected goal: {error}")
-            return
+            return None
         self.goal_stamp_ns = stamp_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
-        self.publish_skill(self.loop.set_goal(goal))
+        return goal
 
     def on_waypoints(self, msg: PathMsg) -> None:
         if not msg.poses:  # the cancel message; non-empty paths are the planner's business
             self.cancel()
 
     def on_planner_status(self, msg: DiagnosticArray) -> None:
-        state = next((v.value for s in msg.status for v in s.values if v.key == "state"), None)
+        values = {v.key: v.value for s in msg.status for v in s.values}
+        if self.turns is not None:
+            self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("goals_published", 0)), values.get("state"))
+            self.take_turns()
+        else:
+            self.follow_planner(values.get("state"))
+
+    def follow_planner(self, state: str | None) -> None:
         previous, self.planner_state = self.planner_state, state
         if previous == ACTIVE and state != ACTIVE:
             self.cancel()  # the plan ended (reached, failed, cancelled): nothing left to pursue
@@ -118,17 +142,36 @@ class HrlControllerNode(Node):
         if self.loop is None:
             return
         try:
-            skill = self.loop.step(observation_values(msg.name, msg.position))
+            values = observation_values(msg.name, msg.position)
+            if self.turns is not None:
+                self.turns.observe(stamp_ns(msg.header.stamp), values)
+                self.take_turns()
+                return
+            skill = self.loop.step(values)
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
         self.publish_skill(skill)
-        self.publish_status()
+        self.publish_status(stamp_ns(msg.header.stamp))
+
+    def take_turns(self) -> None:
+        if self.loop is None:
+            return
+        for turn in self.turns.take():
+            self.take_turn(turn)
+
+    def take_turn(self, turn: Turn) -> None:
+        goals = [goal for goal in turn.messages if goal is not None]
+        for skill in self.loop.turn(turn.observation, turn.first, goals):
+            self.publish_skill(skill)
+        self.follow_planner(turn.verdict)
+        self.publish_status(turn.stamp)
 
     def publish_skill(self, skill) -> None:
         if skill is None:
             return
         self.pub_skill.publish(to_msg(Float64MultiArray, m.skill(skill)))
+        self.skills_published += 1
         if self.goal_stamp_ns is not None:  # the first skill for this goal
             self.goal_to_skill_s.append((self.get_clock().now().nanoseconds - self.goal_stamp_ns) * 1e-9)
             self.goal_stamp_ns = None
@@ -140,12 +183,13 @@ class HrlControllerNode(Node):
         self.goal_stamp_ns = None
         self.publish_skill(self.loop.cancel())
 
-    def publish_status(self) -> None:
-        status = self.loop.status()
+    def publish_status(self, observed_ns: int) -> None:
+        """The state after answering the observation stamped ``observed_ns`` (stamped with it)."""
+        status = {**self.loop.status(), "skills_published": self.skills_published}
         distance = status["distance"]
         text = status["state"] + ("" if distance is None else f": {distance:.3f} to the goal")
         self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(
-            self.get_clock().now().nanoseconds, self.get_name(), _LEVEL.get(self.loop.state, m.OK), text, status)))
+            observed_ns, self.get_name(), _LEVEL.get(self.loop.state, m.OK), text, status)))
 
     def close(self) -> None:
         report_timings(self, "goal_to_skill_latency", self.goal_to_skill_s, "goals", self.stats_path, "goal to skill")

@@ -6,6 +6,10 @@ its own (time limit, a cube off the table) or commanded; applies each validated 
 for one step (``slim_core.runtime.sim_loop``).
 With ``real_time_factor`` 0 it steps in lockstep with the graph: as soon as the command
 answering the last observation arrives, or after one control period without one.
+With ``lockstep`` (``slim_core.runtime.lockstep``; needs ``publish_clock``) it steps only on the
+command stamped with the current state's time, however long that takes, never on its own (no
+holds before a plan starts), and republishes the state it waits on every
+``LOCKSTEP_REPUBLISH_S`` so nodes that joined later get it.
 """
 
 from __future__ import annotations
@@ -29,7 +33,9 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, RateLimit, StampPolicy, validate_reset_seed
 from slim_core.world.world import NO_TIME_LIMIT, PandaWorld, WorldConfig
-from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, to_msg
+from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, stamp_ns, to_msg
+
+LOCKSTEP_REPUBLISH_S = 1.0  # wall seconds a lockstep state waits unanswered before it is published again
 
 
 class PandaSim(Node):
@@ -40,6 +46,11 @@ class PandaSim(Node):
         self.loop = SimLoop(PandaWorld(config, n_envs=1, seed=p["seed"]))
         self.real_time_factor = p["real_time_factor"]
         self.publish_clock = p["publish_clock"]
+        self.lockstep = p["lockstep"]
+        if self.lockstep and not self.publish_clock:
+            raise ValueError("lockstep needs publish_clock: true (a waiting world's states must not go stale in wall time)")
+        self.state_ns: int | None = None  # the stamp of the state last published
+        self.state_published_s = 0.0  # when (perf_counter)
         self.stats_path = p["stats_path"]
         self.frames = tuple(p["command_frames"])
         self.stamp_policy = StampPolicy(max_age_s=p["command_max_age_s"])
@@ -69,7 +80,8 @@ class PandaSim(Node):
         self.publish_state()
         # SIGUSR1 restarts the statistics window: benchmarks send it once the whole graph is up.
         signal.signal(signal.SIGUSR1, lambda *_: self.loop.restart_stats())
-        mode = f"{self.real_time_factor:g}x real time" if self.real_time_factor > 0 else "lockstep (unthrottled)"
+        mode = ("deterministic lockstep" if self.lockstep else f"{self.real_time_factor:g}x real time"
+                if self.real_time_factor > 0 else "unthrottled")
         self.get_logger().info(f"panda_sim ready: {config.control_hz:g} Hz control, {mode}, {config.n_cubes} cube(s)")
 
     def _declare_parameters(self) -> dict:
@@ -93,6 +105,9 @@ class PandaSim(Node):
                                       "(any other publisher on the topic holds the arm and is reported)"),
             "reset_min_interval_s": declare("reset_min_interval_s", 1.0, "resets closer together than this are refused",
                                             floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)]),
+            "lockstep": declare("lockstep", False, "step only on the command stamped with the current state's time, "
+                                "never without one (deterministic; needs publish_clock and the lockstep nodes; "
+                                "real_time_factor is then ignored)"),
             "stats_path": declare("stats_path", "", "write loop statistics (rate, latency) as JSON here on shutdown"),
         }
 
@@ -109,16 +124,23 @@ class PandaSim(Node):
         try:
             self.command_source.admit(info)
             action = joy_to_action(msg, now, self.frames, self.stamp_policy)
+            if self.lockstep and stamp_ns(msg.header.stamp) != self.state_ns:
+                raise InvalidMessage("lockstep: not the answer to the current state")
         except InvalidMessage as error:
             self.reject(str(error))
             return
         answers_latest = self.loop.submit(action, received)
-        # Lockstep, or catching up after a stall: the answer to the last observation steps at once.
-        if answers_latest and (self.pacer is None or self.pacer.behind(time.perf_counter())):
+        # Lockstep (only the answer gets here), unthrottled, or catching up after a stall: the answer
+        # to the last observation steps at once.
+        if self.lockstep or answers_latest and (self.pacer is None or self.pacer.behind(time.perf_counter())):
             self.advance()
 
     def on_timer(self) -> None:
         now = time.perf_counter()
+        if self.lockstep:
+            if now - self.state_published_s > LOCKSTEP_REPUBLISH_S:
+                self.publish_state()
+            return
         waiting = self.loop.stats.awaiting_since
         # An answer still in flight takes the step itself when it lands (lockstep, catching up);
         # one that has not come within a period is given up: hold. With nobody to answer
@@ -172,7 +194,8 @@ class PandaSim(Node):
         self.pub_object.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "object_pos"), OBS.get(obs, "object_quat"))))
         self.pub_objects.publish(to_msg(PoseArray, m.pose_array(stamp, world.object_poses()[0])))
         # The observation goes last: the executor answers it at once, the rest is already out.
-        self.loop.published(time.perf_counter())
+        self.state_ns, self.state_published_s = stamp, time.perf_counter()
+        self.loop.published(self.state_published_s)
         self.pub_obs.publish(to_msg(JointState, m.observation(stamp, obs)))
 
     def reject(self, reason: str, what: str = "arm command") -> None:

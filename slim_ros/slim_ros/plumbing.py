@@ -14,6 +14,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -129,7 +130,9 @@ def ready_when_matched(node: Node, endpoints: list, message: str) -> None:
             timer.cancel()
             node.get_logger().info(message)
 
-    timer = node.create_timer(0.02, check)
+    # Steady time: with use_sim_time a ROS-time timer waits for /clock, which a lockstep world
+    # holds still until the graph answers.
+    timer = node.create_timer(0.02, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 def report_timings(node: Node, name: str, seconds: list[float], count_key: str, path: str, label: str) -> None:

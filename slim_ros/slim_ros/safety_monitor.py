@@ -4,6 +4,10 @@ Every requested arm command is validated, then forwarded, clamped or replaced by
 that the state one control step ahead stays safe under the training indicator I(s)
 (``slim_core.runtime.monitor``). Publishes the indicator of the observed state and the
 decision on /slim/safety; holds the arm when requests stop arriving.
+
+With ``lockstep`` (``slim_core.runtime.lockstep``) it judges each request against the observation
+it answers (same stamp; a request that overtook its observation waits for it), takes a
+republished observation once, and sends no watchdog holds: the simulator waits for the answer.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ class SafetyMonitorNode(Node):
         self.frames = tuple(declare("command_frames", ["world"], "frame_ids accepted on arm commands"))
         clamp_levels = declare("clamp_levels", 11, "fractions of the requested delta tried when clamping (1 ... 0)",
                                integer_range=[IntegerRange(from_value=2, to_value=101)])
+        lockstep = declare("lockstep", False, "judge each request against the observation with its stamp and send no "
+                           "watchdog holds (deterministic; needs panda_sim's lockstep and use_sim_time)")
         observation_source = declare("observation_source", "panda_sim", "the only node whose /slim/observation is "
                                      "used (any other publisher on the topic holds the arm and is reported)")
 
@@ -50,6 +56,8 @@ class SafetyMonitorNode(Node):
         self.close_gripper = False
         self.observed_ns: int | None = None  # the stamp (the state's time) of the observation commands are judged against
         self.request_order = StampOrder("arm command request")
+        self.lockstep = lockstep
+        self.waiting_request: tuple[int, object, str] | None = None  # lockstep: (stamp, action, frame) ahead of its observation
         self.report = Reporter(self)
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
@@ -58,14 +66,18 @@ class SafetyMonitorNode(Node):
         self.observation_source.subscription = self.create_subscription(
             JointState, rec.OBSERVATION, guarded(self.on_observation, self.failed), qos(rec.OBSERVATION))
         self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
-        self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
-        self.get_logger().info(f"safety_monitor ready: hold after {timeout_s:g} s without commands")
+        if not lockstep:
+            self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
+        holding = "lockstep: no watchdog" if lockstep else f"hold after {timeout_s:g} s without commands"
+        self.get_logger().info(f"safety_monitor ready: {holding}")
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
     def on_observation(self, msg: JointState, info: dict) -> None:
         stamp = stamp_ns(msg.header.stamp)
+        if self.lockstep and stamp == self.observed_ns:
+            return  # the simulator republished the state it waits on: judged once
         try:
             self.observation_source.admit(info, stamp)
             obs = observation_values(msg.name, msg.position)
@@ -75,6 +87,9 @@ class SafetyMonitorNode(Node):
             self.report(m.ERROR, f"dropped observation: {error}")
             return
         self.observed_ns = stamp
+        if self.waiting_request is not None and self.waiting_request[0] <= stamp:
+            request, self.waiting_request = self.waiting_request, None
+            self.judge(*request)
 
     def on_request(self, msg: Joy) -> None:
         now = self.now_ns()
@@ -87,6 +102,14 @@ class SafetyMonitorNode(Node):
             return
         self.watchdog.feed(now)
         self.holding_reported = False
+        if self.lockstep and (self.observed_ns is None or stamp > self.observed_ns):
+            self.waiting_request = (stamp, action, msg.header.frame_id)  # judged when its observation is in
+            return
+        self.judge(stamp, action, msg.header.frame_id)
+
+    def judge(self, stamp: int, action, frame_id: str) -> None:
+        """Forward, clamp or hold the request stamped ``stamp`` against the latest observation."""
+        now = self.now_ns()
         if self.observed_ns is None or (now - self.observed_ns) * 1e-9 > self.stamp_policy.max_age_s:
             self.report(m.WARN, "no fresh observation from the simulator: cannot judge commands, holding")
             self.send(stamp, hold_action(self.close_gripper))
@@ -94,8 +117,8 @@ class SafetyMonitorNode(Node):
         decision = self.monitor.decide(action)
         self.close_gripper = bool(decision.action[-1] > 0)
         # Keep the request's stamp: downstream, staleness refers to the observation it answers.
-        self.send(stamp, decision.action, msg.header.frame_id)
-        self.publish_safety(now, decision)
+        self.send(stamp, decision.action, frame_id)
+        self.publish_safety(self.observed_ns, decision)  # stamped with the state judged, as plain-Python bags are
         if decision.kind != FORWARD:  # every decision is on /slim/safety; the log gets at most one a second
             self.get_logger().warning(self.describe(decision), throttle_duration_sec=1.0)
 
@@ -127,8 +150,8 @@ class SafetyMonitorNode(Node):
             return f"clamped to {decision.scale:.0%} of the requested delta (would fire: {fired})"
         return f"replaced by a hold (would fire: {fired}; no safe fraction of the command)"
 
-    def publish_safety(self, now: int, decision: Decision) -> None:
-        data = m.safety(now, decision.current, decision.unsafe_now)
+    def publish_safety(self, observed_ns: int, decision: Decision) -> None:
+        data = m.safety(observed_ns, decision.current, decision.unsafe_now)
         data["status"].append({
             "level": _LEVEL.get(decision.kind, m.ERROR),
             "name": DECISION_STATUS,

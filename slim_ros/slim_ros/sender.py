@@ -3,7 +3,8 @@
 ``python -m slim_ros.sender COMMAND [VALUES...]`` (``slim ros send`` runs it inside the graph's
 network namespace). Waits for the nodes' subscriptions to match (and, for a named
 trajectory, for one cube pose to place it), publishes, and waits until every subscriber
-acknowledged it; exit code 1 with one line when the graph is not there.
+acknowledged it; exit code 1 with one line when the graph is not there. ROS arguments after
+``--ros-args`` are rclpy's (``-p use_sim_time:=true`` stamps in a lockstep graph's simulated time).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import rclpy
 from geometry_msgs.msg import PoseStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
 
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
@@ -72,13 +74,14 @@ def send(command: str, values: list[str]) -> str:
 
 def main(args: list[str] | None = None) -> int:
     args = list(sys.argv if args is None else args)
-    if len(args) < 2:
+    words = remove_ros_args(args)
+    if len(words) < 2:
         print("usage: python -m slim_ros.sender COMMAND [VALUES...]", file=sys.stderr)
         return 2
     require_confinement("slim ros send")
-    rclpy.init()
+    rclpy.init(args=args)
     try:
-        print(send(args[1], args[2:]))
+        print(send(words[1], words[2:]))
         return 0
     except (ValueError, TimeoutError) as error:
         print(f"slim ros send: {error}", file=sys.stderr)

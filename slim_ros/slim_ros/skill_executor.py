@@ -2,6 +2,10 @@
 
 Subscribes to the observation and the skill vector z; publishes one arm command per
 observation, stamped with the time the observation arrived, to the safety monitor.
+
+With ``lockstep`` it answers observation t only once the controller's verdict on t (its status,
+stamped t) and every skill that verdict counts are in, and stamps the command t, the time of the
+state it answers (``slim_core.runtime.lockstep``).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from pathlib import Path
 import torch
 from rcl_interfaces.msg import IntegerRange
 from rclpy.node import Node
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import Float64MultiArray
 
@@ -21,8 +26,9 @@ from slim_core.recording import topics as rec
 from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.executor import SkillExecutor
+from slim_core.runtime.lockstep import Turn, Turns
 from slim_core.runtime.validation import InvalidMessage, observation_values
-from slim_ros.plumbing import Reporter, guarded, parameter_declarer, qos, report_timings, run, to_msg
+from slim_ros.plumbing import Reporter, guarded, parameter_declarer, qos, report_timings, run, stamp_ns, to_msg
 
 
 class SkillExecutorNode(Node):
@@ -37,7 +43,11 @@ class SkillExecutorNode(Node):
                                 integer_range=[IntegerRange(from_value=1, to_value=64)])
         self.frame_id = declare("frame_id", WORLD_FRAME, "frame_id of the published commands")
         self.stats_path = declare("stats_path", "", "write policy inference times (ms percentiles) as JSON here on shutdown")
+        lockstep = declare("lockstep", False, "answer each observation only after hrl_controller's verdict on it and the "
+                           "skills it counts (deterministic; needs panda_sim's lockstep and use_sim_time)")
         self.inference_s: list[float] = []
+        self.turns = Turns() if lockstep else None
+        self.answered_ns: int | None = None  # lockstep: the latest state a command was sent for
 
         torch.set_num_threads(torch_threads)
         self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic)
@@ -47,6 +57,9 @@ class SkillExecutorNode(Node):
         failed = lambda reason: self.reject(f"{reason} (no command sent: the monitor holds the arm)")  # noqa: E731
         self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
         self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
+        if lockstep:
+            self.create_subscription(DiagnosticArray, rec.CONTROLLER_STATUS, guarded(self.on_controller_status, failed),
+                                     qos(rec.CONTROLLER_STATUS))
         if list(initial_skill) != [0.0]:
             self._select(initial_skill)
         self.get_logger().info(f"skill_executor ready: {self.executor_core.policy.description}")
@@ -61,7 +74,16 @@ class SkillExecutorNode(Node):
         return SkillPolicy.untrained(seed=0)
 
     def on_skill(self, msg: Float64MultiArray) -> None:
-        self._select(msg.data)
+        if self.turns is None:
+            self._select(msg.data)
+            return
+        self.turns.message(msg.data)
+        self.take_turns()
+
+    def on_controller_status(self, msg: DiagnosticArray) -> None:
+        counted = next((v.value for s in msg.status for v in s.values if v.key == "skills_published"), "0")
+        self.turns.verdict(stamp_ns(msg.header.stamp), int(counted))
+        self.take_turns()
 
     def _select(self, values) -> None:
         try:
@@ -76,15 +98,36 @@ class SkillExecutorNode(Node):
 
     def on_observation(self, msg: JointState) -> None:
         received = self.get_clock().now().nanoseconds
-        began = time.perf_counter()
         try:
-            action = self.executor_core.act(observation_values(msg.name, msg.position))
+            values = observation_values(msg.name, msg.position)
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
-        if action is not None:
-            self.pub_cmd.publish(to_msg(Joy, arm_command(received, action, self.frame_id)))
-            self.inference_s.append(time.perf_counter() - began)
+        if self.turns is None:
+            self.answer(values, received)
+            return
+        self.turns.observe(stamp_ns(msg.header.stamp), values)
+        self.take_turns()
+
+    def take_turns(self) -> None:
+        for turn in self.turns.take():
+            self.take_turn(turn)
+
+    def take_turn(self, turn: Turn) -> None:
+        for values in turn.messages:
+            self._select(values)
+        if turn.stamp != self.answered_ns and self.answer(turn.observation, turn.stamp):
+            self.answered_ns = turn.stamp
+
+    def answer(self, values, stamp: int) -> bool:
+        """Publish the command for an observation, stamped ``stamp``; False while no skill runs."""
+        began = time.perf_counter()
+        action = self.executor_core.act(values)
+        if action is None:
+            return False
+        self.pub_cmd.publish(to_msg(Joy, arm_command(stamp, action, self.frame_id)))
+        self.inference_s.append(time.perf_counter() - began)
+        return True
 
     def close(self) -> None:
         report_timings(self, "policy_inference", self.inference_s, "commands", self.stats_path, "inference (validate + policy + publish)")

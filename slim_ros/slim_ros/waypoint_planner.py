@@ -5,7 +5,10 @@ the running one, an empty Path cancels and holds the arm), /slim/arrangement (ge
 PoseArray: one slot per cube, bottom-up), every cube's pose after each control step and the
 simulator's episode counter (/slim/episode: a change fails the running plan). Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
 they change, and its progress on /slim/planner_status after every control step, stamped with
-the cube poses it judged.
+the cube poses it judged, and once more when a plan starts or is cancelled (stamped with the last
+cube poses, judging nothing): each status counts the goals published so far, which is how a
+lockstep hrl_controller knows which goals follow which state (``slim_core.runtime.lockstep``).
+The same cube poses again (lockstep's republished state) are judged once.
 Rejected input goes to /diagnostics with the reason; a running plan is not disturbed by it.
 """
 
@@ -49,6 +52,8 @@ class WaypointPlannerNode(Node):
         self.rules = GoalRules(frames=frames, stamp=StampPolicy(max_age_s=max_age_s, max_future_s=0.5))
         self.loop = PlannerLoop(PlannerConfig(success_distance, max(1, round(timeout_s * control_hz)), stop_on_miss))
         self.cubes: np.ndarray | None = None  # (C, 3) every cube after the latest step
+        self.cubes_stamp: int | None = None  # the stamp of those poses
+        self.goals_published = 0
         self.published_goal: tuple[int, tuple[float, ...]] | None = None
         self.published_cube: int | None = None
 
@@ -84,6 +89,7 @@ class WaypointPlannerNode(Node):
             self.loop.follow(points)
             self.publish_plan()
         self.publish_changes()
+        self.publish_status(self.cubes_stamp)
 
     def on_arrangement(self, msg: PoseArray) -> None:
         if self.cubes is None:
@@ -99,6 +105,7 @@ class WaypointPlannerNode(Node):
             return
         self.publish_plan()
         self.publish_changes()
+        self.publish_status(self.cubes_stamp)
 
     def on_cube_poses(self, msg: PoseArray) -> None:
         try:
@@ -106,13 +113,16 @@ class WaypointPlannerNode(Node):
         except ValueError as error:
             self.reject(f"dropped cube poses: {error}")
             return
-        self.cubes = cubes
+        stamp = stamp_ns(msg.header.stamp)
+        if stamp == self.cubes_stamp and np.array_equal(cubes, self.cubes):
+            return  # the same state again: judged once
+        self.cubes, self.cubes_stamp = cubes, stamp
         state = self.loop.state
         self.loop.step(cubes)
         if self.loop.state != state:
             self.get_logger().info(f"plan {self.loop.plan_id} {self.loop.state}: {self.loop.reason}")
         self.publish_changes()
-        self.publish_status(stamp_ns(msg.header.stamp))
+        self.publish_status(stamp)
 
     def on_episode(self, msg: Int64) -> None:
         state = self.loop.state
@@ -139,14 +149,17 @@ class WaypointPlannerNode(Node):
         if key != self.published_goal:
             self.published_goal = key
             self.pub_goal.publish(to_msg(PoseStamped, m.pose_stamped(self.now_ns(), goal, m.IDENTITY_QUAT)))
+            self.goals_published += 1
 
     def publish_plan(self) -> None:
         """The accepted plan's points, once per plan (the n-th message is plan n): what analysis and the view use."""
         self.pub_plan.publish(to_msg(Path, m.path(self.now_ns(), self.loop.waypoints)))
         self.get_logger().info(f"plan {self.loop.plan_id} started: {self.loop.reason}")
 
-    def publish_status(self, judged_stamp_ns: int) -> None:
-        status = self.loop.status()
+    def publish_status(self, judged_stamp_ns: int | None) -> None:
+        if judged_stamp_ns is None:  # no cube poses yet: no state to speak of
+            return
+        status = {**self.loop.status(), "goals_published": self.goals_published}
         level = _LEVEL.get(self.loop.state, m.OK)
         text = f"{status.pop('state')}: {status.pop('reason')}"
         self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(judged_stamp_ns, self.get_name(), level, text,

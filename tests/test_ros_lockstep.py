@@ -1,0 +1,62 @@
+"""Deterministic lockstep, end to end with real rclpy: a five-point Path sent through `slim ros send`
+(by `slim ros follow`) is followed step for step as `slim eval trajectories --safety-monitor`
+follows it on the same seed and policy."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+
+from slim_core.recording import topics as rec
+from slim_core.recording.analyze import plan_arrays_from_bag
+from slim_core.recording.bag import BagReader
+from slim_core.runtime.graph import REPO_ROOT
+
+POLICY = REPO_ROOT / "policies" / "slim_pose" / "policy.pt"  # trained skills with phi: the cube moves, points are reached
+STEPS_PER_POINT = 10
+SEED = 0
+
+
+def _rollout():
+    from slim_core.control import make_selector
+    from slim_core.control.table1 import Table1Config, evaluate_trajectory_rows
+    from slim_core.learning.policy import SkillPolicy
+    from slim_core.tasks.trajectories import get_trajectory
+
+    policy = SkillPolicy.load(POLICY)
+    config = Table1Config(runs=1, steps_per_point=STEPS_PER_POINT, safety_monitor=True, seed=SEED, threads=1,
+                          trajectories=("straight",), arrangements=())
+    [row] = evaluate_trajectory_rows(policy, make_selector("zero_shot", policy, task="position"), config, [get_trajectory("straight")], progress=False)
+    return row
+
+
+def test_slim_ros_follow_in_lockstep_is_slim_eval_trajectories_with_the_monitor(tmp_path):
+    bag = tmp_path / "bag"
+    followed = subprocess.run(
+        [sys.executable, "-m", "slim_core.cli", "ros", "follow", "straight", "--json", "--policy", str(POLICY), "--seed", str(SEED),
+         "--steps-per-point", str(STEPS_PER_POINT), "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert followed.returncode == 0, followed.stderr[-3000:]
+    graph = json.loads(followed.stdout.strip().splitlines()[-1])
+    row = _rollout()
+    steps = row.rollout.steps(0)
+    run = plan_arrays_from_bag(BagReader(bag), plan=1)
+
+    # The same states, step for step: the cube's path, the point pursued, the waypoints.
+    assert graph["steps"] == len(steps) == len(run.object_positions)
+    np.testing.assert_array_equal(run.waypoints, row.waypoints[0])
+    np.testing.assert_array_equal(run.waypoint_index, row.rollout.goal_index[0, steps])
+    np.testing.assert_allclose(run.object_positions, row.rollout.active_positions[0, steps], rtol=0, atol=1e-9)
+    assert row.runs[0]["points_success"] >= 1  # the budget reaches a point: the goal switch is part of the comparison
+    for key in ("overall_success", "max_distance", "points_success"):
+        assert graph[f"trajectory/{key}"] == row.runs[0][key], key
+    # Safety: the monitor's verdict on each step's state is the rollout's I(s') after the step, except
+    # the last step (no command answers the final state: it takes the verdict before).
+    np.testing.assert_array_equal(run.unsafe[:-1], row.rollout.unsafe[0, steps][:-1])
+    # The monitor decided every command as in the rollout, and on no other (nothing stepped before or after the plan).
+    decisions = [v.value for _, msg in BagReader(bag).decoded(rec.SAFETY) for s in msg.status for v in s.values if v.key == "decision"]
+    assert decisions == list(row.rollout.monitor_decisions[0, steps])
