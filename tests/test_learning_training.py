@@ -20,6 +20,7 @@ from slim_core.learning.skills import sample_skills
 from slim_core.rewards import reach_reward
 from slim_core.world import PandaWorld, WorldConfig
 
+REPO = Path(__file__).resolve().parents[1]
 TINY = dict(n_envs=4, rollout_steps=16, minibatches=2, phi_minibatches=2, epochs=2)
 SHORT_EPISODES = WorldConfig(episode_steps=20)
 
@@ -258,3 +259,27 @@ def test_policy_file_carries_phi_for_lsd_configs_and_none_otherwise(tmp_path):
     assert load_checkpoint(path)["phi"]  # weights_only file
     diayn = Trainer(get_config("diayn", **TINY), tmp_path / "diayn", seed=0, threads=1)
     assert SkillPolicy.load(diayn.policy().save(tmp_path / "diayn.pt")).phi is None
+
+
+def test_init_from_starts_a_new_run_from_a_policys_actor_normalizer_and_phi(tmp_path, capsys):
+    source = SkillPolicy.load(REPO / "policies" / "slim_pose" / "policy.pt")
+    run = tmp_path / "warm"
+    args = ["train", "--steps", "64", "--threads", "1", "--out", str(run), "--no-progress", "--set", "n_envs=4", "--set", "rollout_steps=16",
+            "--set", "minibatches=2", "--set", "phi_minibatches=2", "--set", "epochs=1", "--set", "skill_input=object_pos,object_quat", "--set", "lift_weight=3"]
+    assert main(args + ["--init-from", str(REPO / "policies" / "slim_pose" / "policy.pt")]) == 0
+    state = load_checkpoint(run)
+    assert TrainConfig.from_json(state["config"]).init_from.endswith("slim_pose/policy.pt") and state["env_steps"] == 64
+    fresh = Trainer(get_config("slim", **TINY), tmp_path / "fresh", seed=0, threads=1)
+    fresh.warm_start(source)
+    obs = fresh.world.reset(5)
+    z = sample_skills(4, np.random.default_rng(0))
+    np.testing.assert_array_equal(fresh.policy().act(obs, z), source.act(obs, z))  # actor and normalizer copied
+    assert fresh.algorithm.phi is not None and not torch.equal(fresh.algorithm.phi.net[0].weight, source.phi.module.net[0].weight)  # full-state phi: other inputs, not copied
+    posed = Trainer(get_config("slim", **TINY, skill_input=("object_pos", "object_quat")), tmp_path / "posed", seed=0, threads=1)
+    posed.warm_start(source)
+    np.testing.assert_allclose(posed.policy().phi(obs), source.phi(obs), atol=1e-6)
+    capsys.readouterr()
+    assert main(args[:3] + ["--out", str(tmp_path / "bad"), "--no-progress", "--init-from", str(tmp_path / "missing.pt")]) == 2
+    assert "missing.pt" in capsys.readouterr().err
+    assert main(["train", "--resume", str(run), "--steps", "128", "--init-from", str(REPO / "policies" / "lsd" / "policy.pt")]) == 2
+    assert "--resume continues the run" in capsys.readouterr().err

@@ -25,6 +25,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--seed", type=int, default=None, help="training seed (default 0)")
     train.add_argument("--out", type=Path, default=None, help="run folder (default runs/CONFIG-seedS)")
     train.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the run in DIR (its config and seed)")
+    train.add_argument(
+        "--init-from", type=Path, default=None, metavar="POLICY",
+        help="start a new run from this policy file or run: its actor, observation normalizer and phi (critics start fresh)",
+    )
     train.add_argument("--threads", type=int, default=1, help="torch and MuJoCo threads (default 1: see the README's Learning/Speed)")
     train.add_argument("--n-envs", type=int, default=None, help="override the config's parallel worlds")
     train.add_argument("--checkpoint-every", type=int, default=50, help="iterations between checkpoints (default 50)")
@@ -67,10 +71,12 @@ def run_train(args: argparse.Namespace) -> int:
     def configure(overrides: dict):
         if args.n_envs is not None:
             overrides["n_envs"] = args.n_envs
+        if args.init_from is not None:
+            overrides["init_from"] = str(args.init_from)
         name = args.config or "slim"
         return get_config(name, **overrides), name
 
-    given = [flag for flag, value in (("--config", args.config), ("--n-envs", args.n_envs)) if value is not None]
+    given = [flag for flag, value in (("--config", args.config), ("--n-envs", args.n_envs), ("--init-from", args.init_from)) if value is not None]
     return train_command("slim train", args, given, configure, SkillCollector)
 
 
@@ -79,6 +85,7 @@ def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[st
     (``configure(overrides) -> (config, name)``) or ``--resume`` (which refuses ``resume_conflicts``,
     --seed, --out and --set), training with a progress bar, Ctrl-C as one line and exit 130."""
     from slim_core.learning.config import parse_overrides
+    from slim_core.learning.policy import SkillPolicy
     from slim_core.learning.runner import Budget, Trainer
 
     try:
@@ -109,7 +116,9 @@ def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[st
                 print(f"{prog}: {out} already holds a run; use --resume {out} or another --out", file=sys.stderr)
                 return 2
             trainer = Trainer(config, out, seed=seed, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=collector)
-        except (ValueError, TypeError) as error:
+            if config.init_from:
+                trainer.warm_start(SkillPolicy.load(config.init_from))
+        except (ValueError, TypeError, OSError) as error:
             print(f"{prog}: {(str(error).splitlines() or ['bad configuration'])[0]}", file=sys.stderr)
             return 2
     try:

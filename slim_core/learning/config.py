@@ -86,6 +86,11 @@ class TrainConfig:
     success_bonus: float = 10.0
     """task reward bonus when the goal is reached (the episode then ends)"""
 
+    # --- where a new run starts ---
+    init_from: str = ""
+    """a skill policy file (or run) whose actor, observation normalizer and phi a new run starts
+    from (``slim train --init-from``; critics and optimizers start fresh); '' = from scratch"""
+
     # --- rewards ---
     reach_eps: float = REACH_EPS
     """epsilon of Eq. 4: caps r_reach at 1 / eps; smaller values reward enclosing the cube more sharply"""

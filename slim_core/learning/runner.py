@@ -211,6 +211,20 @@ class Trainer:
         parts.append(f"safe {stats['charts/safety_rate']:.3f}")
         return ", ".join(parts)
 
+    def warm_start(self, policy: SkillPolicy) -> None:
+        """Start this new run from a trained policy: its actor and observation normalizer, and its
+        phi where both learn one on the same observation fields (the height weight is this run's
+        ``lift_weight``). Critics, optimizers and counters stay fresh."""
+        if self.iteration:
+            raise ValueError("warm_start starts a new run; this one has trained already")
+        try:
+            self.algorithm.actor.load_state_dict(policy.actor.state_dict())
+        except RuntimeError:
+            raise ValueError(f"{policy.description}: its actor does not fit this configuration's (actor_hidden, condition_dim, gripper_action)") from None
+        self.algorithm.obs_norm.load_state_dict(policy.obs_norm.state_dict())
+        if self.algorithm.phi is not None and policy.phi is not None and tuple(policy.config.skill_input) == tuple(self.config.skill_input):
+            self.algorithm.phi.load_state_dict(policy.phi.module.state_dict())
+
     # --- checkpoints ------------------------------------------------------------------------------
 
     def policy(self) -> SkillPolicy:
