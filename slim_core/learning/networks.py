@@ -99,6 +99,13 @@ class Actor(nn.Module):
         gripper = torch.distributions.Bernoulli(logits=out[..., ARM_DIM]) if self.gripper else None
         return arm, gripper
 
+    def mode(self, obs_n: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """The most likely action, the same as ``distribution``'s (the Gaussian mean, the gripper's
+        more likely command: 1 closes) without building the distributions, whose argument checks
+        cost more than the network on one observation (the skill executor acts every control step)."""
+        out = self.body(torch.cat([obs_n, z], dim=-1))
+        return out[..., :ARM_DIM], (out[..., ARM_DIM] > 0).float() if self.gripper else None
+
     @staticmethod
     def log_prob(arm: torch.distributions.Normal, gripper: torch.distributions.Bernoulli | None, arm_action: torch.Tensor, close: torch.Tensor) -> torch.Tensor:
         log_prob = arm.log_prob(arm_action).sum(-1)

@@ -154,10 +154,10 @@ class SkillPolicy:
             raise ValueError(f"{self.description} chooses skills, it does not act on the arm (see slim_core.control.hrl)")
         obs_t = torch.as_tensor(obs, dtype=torch.float32)
         z_t = torch.as_tensor(z, dtype=torch.float32)
-        arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs_t), z_t)
         if deterministic:
-            arm, close = arm_dist.mean, (gripper_dist.logits > 0).float()
+            arm, close = self.actor.mode(self.obs_norm(obs_t), z_t)
         else:
+            arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs_t), z_t)
             arm, close = arm_dist.sample(), gripper_dist.sample()
         actions = Actor.to_world(arm, close).double().numpy()
         assert actions.shape[1] == ACTION_DIM
