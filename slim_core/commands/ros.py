@@ -4,8 +4,9 @@
 (and the recorder with ``--record``) as separate processes inside the named loopback-only
 network namespace ``slim``, with the installed params file; Ctrl-C or SIGTERM stops them
 cleanly and exits 0. ``send`` joins that namespace from a second terminal and publishes one
-goal-layer message; ``follow`` starts its own graph in a private namespace, follows one Table I
-row and prints the metrics computed from the recorded bag.
+goal-layer message; ``follow`` starts its own graph in a private namespace (in deterministic
+lockstep unless ``--real-time``: ``slim_core.runtime.lockstep``), follows one Table I row and
+prints the metrics computed from the recorded bag.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ panda_sim:
     publish_clock: false        # true: stamps in simulated time; give the other nodes use_sim_time: true
     command_frames: ["world"]
     command_max_age_s: 0.25
+    lockstep: false             # true: step only on the answer to the current state (needs publish_clock; see README)
     stats_path: ""
 
 skill_executor:
@@ -19,6 +20,7 @@ skill_executor:
     deterministic: true
     torch_threads: 1
     frame_id: "world"
+    lockstep: false             # true: answer each observation after hrl_controller's verdict on it
     stats_path: ""
 
 safety_monitor:
@@ -28,6 +30,7 @@ safety_monitor:
     command_max_age_s: 0.25
     command_frames: ["world"]
     clamp_levels: 11
+    lockstep: false             # true: judge each request against its own observation, no watchdog holds
 
 hrl_controller:
   ros__parameters:
@@ -41,6 +44,7 @@ hrl_controller:
     frames: ["world"]
     max_age_s: 2.0
     torch_threads: 1
+    lockstep: false             # true: answer each observation after waypoint_planner's verdict on it
     stats_path: ""
 
 waypoint_planner:
