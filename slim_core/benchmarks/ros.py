@@ -36,7 +36,7 @@ from pathlib import Path
 from slim_core.commands.bench import add_common, report
 
 TARGET_RATE_TOLERANCE = 0.02
-TARGET_LATENCY_P90_MS = 5.0
+TARGET_LATENCY_P90_MS = 3.0
 
 
 def register(bench: argparse._SubParsersAction) -> None:
@@ -83,21 +83,49 @@ def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: fl
     return result
 
 
+def _shipped_policy():
+    from slim_core.learning.policy import SkillPolicy, default_policy_path
+
+    return SkillPolicy.load(default_policy_path()) if default_policy_path().exists() else SkillPolicy.untrained()
+
+
 def _policy_with_phi(folder: Path) -> Path:
     """The shipped skills, with a seeded random phi where the file has none: the goal layer's
     timing (what this measures) does not depend on what phi learned."""
     import torch
 
-    from slim_core.layout import OBS
     from slim_core.learning.networks import StatePhi
-    from slim_core.learning.policy import SkillPolicy, default_policy_path
+    from slim_core.learning.policy import SkillPolicy
 
-    policy = SkillPolicy.load(default_policy_path()) if default_policy_path().exists() else SkillPolicy.untrained()
+    policy = _shipped_policy()
     if policy.phi is None:
         torch.manual_seed(0)
         phi = StatePhi.for_config(policy.config)
         policy = SkillPolicy(policy.actor, policy.obs_norm, policy.config, policy.description + " + random phi (timing only)", phi)
     return policy.save(folder / "policy_with_phi.pt")
+
+
+def _monitor_decision_times(skills: int = 4, steps: int = 50) -> dict:
+    """The safety monitor's ``decide`` on the shipped policy's own commands (``skills`` skills from the
+    reset, this process, no ROS): the monitor's share of obs -> cmd, in CPU time too, which the
+    other jobs on a shared machine change far less than the graph's latencies."""
+    import numpy as np
+    import torch
+
+    from slim_core.benchmarks.safety import Tally, play
+    from slim_core.learning.skills import sample_skills
+    from slim_core.runtime.monitor import SafetyMonitor
+    from slim_core.world.world import NO_TIME_LIMIT, PandaWorld, WorldConfig
+
+    torch.set_num_threads(1)
+    policy, config = _shipped_policy(), WorldConfig(episode_steps=NO_TIME_LIMIT)
+    z = sample_skills(skills, np.random.default_rng(0), 0.0)
+    tally = Tally()
+    play(PandaWorld(config, n_envs=skills, seed=0), lambda t, obs: policy.act(obs, z), steps, SafetyMonitor(config), tally)
+    wall, cpu = np.asarray(tally.decide_s) * 1e3, np.asarray(tally.decide_cpu_s) * 1e3
+    return {"monitor_decide_ms_p50": float(np.median(wall)), "monitor_decide_ms_p90": float(np.percentile(wall, 90)),
+            "monitor_decide_cpu_ms_p50": float(np.median(cpu)), "monitor_decide_cpu_ms_p90": float(np.percentile(cpu, 90)),
+            "monitor_decisions": len(wall), "monitor_forwarded_fraction": tally.fraction("forward")}
 
 
 def _bare_world_realtime_factor(steps: int = 200) -> float:
@@ -148,6 +176,8 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     lockstep = _measure(root / "unthrottled", graph_nodes, {**skill, "panda_sim": {"real_time_factor": 0.0}},
                         unthrottled_seconds, warmup)
     bare = _bare_world_realtime_factor()
+    print("monitor decisions on the shipped policy's commands, no ROS ...", file=sys.stderr, flush=True)
+    decisions = _monitor_decision_times()
 
     requested = realtime["requested_control_rate_hz"]
     rate = realtime["control_rate_hz"]
@@ -159,6 +189,8 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "goal_to_skill_latency_ms_p90": goals.get("goal_to_skill_latency_ms_p90"),
         "goals": goals.get("goals", 0),
         "goal_to_skill_target_met": goals.get("goal_to_skill_latency_ms_p90", float("inf")) < 1e3 / requested,
+        "goal_layer_rate_target_met": abs(goals["control_rate_hz"] - requested) <= TARGET_RATE_TOLERANCE * requested,
+        "goal_layer_latency_target_met": goals["obs_to_cmd_latency_ms_p90"] < TARGET_LATENCY_P90_MS,
         "requested_control_rate_hz": requested,
         "control_rate_hz": rate,
         "control_rate_error_pct": 100.0 * (rate - requested) / requested,
@@ -181,6 +213,7 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "unthrottled_latency_ms_p50": lockstep["obs_to_cmd_latency_ms_p50"],
         "bare_world_realtime_factor": bare,
         "sim_realtime_factor_ratio_vs_bare": lockstep["sim_realtime_factor"] / bare,
+        **decisions,
         "rate_target_met": abs(rate - requested) <= TARGET_RATE_TOLERANCE * requested,
         "latency_target_met": realtime["obs_to_cmd_latency_ms_p90"] < TARGET_LATENCY_P90_MS,
         "realtime_priority": priority,

@@ -78,6 +78,8 @@ class Tally:
     unsafe: int = 0
     kinds: dict[str, int] = field(default_factory=lambda: {"forward": 0, "clamp": 0, "replace": 0})
     decide_s: list[float] = field(default_factory=list)
+    decide_cpu_s: list[float] = field(default_factory=list)
+    """``decide``'s CPU time (this process, all threads): what other jobs on the machine change least."""
 
     def fraction(self, kind: str) -> float:
         return self.kinds[kind] / max(self.steps, 1)
@@ -96,10 +98,11 @@ def monitored_step(world, monitor, commands: np.ndarray, tally: Tally | None) ->
     applied = np.empty_like(commands)
     for i, command in enumerate(commands):
         monitor.observe(obs[i])
-        began = time.perf_counter()
+        began, began_cpu = time.perf_counter(), time.process_time()
         decision = monitor.decide(command)
         if tally is not None:
             tally.decide_s.append(time.perf_counter() - began)
+            tally.decide_cpu_s.append(time.process_time() - began_cpu)
             tally.kinds[decision.kind] += 1
         applied[i] = decision.action
     return applied
