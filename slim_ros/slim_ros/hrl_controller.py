@@ -37,7 +37,7 @@ from slim_core.runtime.controller_loop import ControllerLoop
 from slim_core.runtime.goals import Goal, GoalRules, validate_goal
 from slim_core.runtime.lockstep import Turn, Turns
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
-from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_values
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_values, validate_observation
 from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
@@ -142,16 +142,15 @@ class HrlControllerNode(Node):
         if self.loop is None:
             return
         try:
-            values = observation_values(msg.name, msg.position)
-            if self.turns is not None:
-                self.turns.observe(stamp_ns(msg.header.stamp), values)
-                self.take_turns()
-                return
-            skill = self.loop.step(values)
+            values = validate_observation(observation_values(msg.name, msg.position))
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
-        self.publish_skill(skill)
+        if self.turns is not None:
+            self.turns.observe(stamp_ns(msg.header.stamp), values)
+            self.take_turns()
+            return
+        self.publish_skill(self.loop.step(values))
         self.publish_status(stamp_ns(msg.header.stamp))
 
     def take_turns(self) -> None:

@@ -27,7 +27,7 @@ from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.lockstep import Turn, Turns
-from slim_core.runtime.validation import InvalidMessage, observation_values
+from slim_core.runtime.validation import InvalidMessage, observation_values, validate_observation
 from slim_ros.plumbing import Reporter, guarded, parameter_declarer, qos, report_timings, run, stamp_ns, to_msg
 
 
@@ -99,7 +99,7 @@ class SkillExecutorNode(Node):
     def on_observation(self, msg: JointState) -> None:
         received = self.get_clock().now().nanoseconds
         try:
-            values = observation_values(msg.name, msg.position)
+            values = validate_observation(observation_values(msg.name, msg.position))
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
