@@ -66,6 +66,15 @@ def test_cli_train_hrl_eval_hrl_and_the_hrl_selector_plug_in(tmp_path, capsys):
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert summary["env_steps"] == 800 and 0.0 <= summary["success_rate_mean"] <= 1.0 and 0.0 <= summary["safety_rate_mean"] <= 1.0
     assert main(["eval", "hrl", str(run), "--task", "orientation", "--goals", "3", "--seeds", "1"]) == 1  # wrong task
+    assert main(["eval", "hrl", str(run), "--task", "position", "--goals", "2", "--seeds", "1", "--first-seed", "5", "--json"]) == 0
+    chosen = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert chosen["seeds"] == [5]
+    (tmp_path / "eval.json").write_text(json.dumps(summary))
+    exported = tmp_path / "ship" / "policy.pt"
+    assert main(["export-policy", str(run), str(exported), "--eval", str(tmp_path / "eval.json")]) == 0
+    card = (exported.parent / "MODEL_CARD.md").read_text()
+    assert "HRL policy" in card and f"{summary['success_rate_mean']:.3f}" in card and "800 low-level env steps" in card
+    assert isinstance(make_selector(f"hrl:{exported}", SkillPolicy.load(default_policy_path()), "position"), HighLevelPolicy)
     selector = make_selector(f"hrl:{run}", SkillPolicy.load(default_policy_path()), "position")
     assert isinstance(selector, HighLevelPolicy)
     z = selector.select(np.zeros((2, 42)), np.full((2, 3), 0.3))

@@ -33,7 +33,11 @@ def register_eval(kinds: argparse._SubParsersAction) -> None:
     parser.add_argument("--task", choices=("position", "orientation"), required=True)
     parser.add_argument("--zero-shot", action="store_true", help="evaluate the zero-shot selector over the skill policy CHECKPOINT (no training)")
     parser.add_argument("--goals", type=int, default=100, help="goals (episodes) per seed (default 100)")
-    parser.add_argument("--seeds", type=int, default=2, help="evaluation seeds (default 2; goals come from seeds 10000+)")
+    parser.add_argument("--seeds", type=int, default=2, help="number of evaluation seeds (default 2)")
+    parser.add_argument(
+        "--first-seed", type=int, default=0,
+        help="seeds are FIRST..FIRST+N-1, goals from seed 10000 + s (default 0; choose checkpoints on other seeds, e.g. 100)",
+    )
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON line")
     parser.set_defaults(run=run_eval_hrl)
@@ -59,10 +63,10 @@ def run_train_hrl(args: argparse.Namespace) -> int:
 def run_eval_hrl(args: argparse.Namespace) -> int:
     from slim_core.control.hrl import evaluate_downstream, evaluate_zero_shot
 
-    if args.goals < 1 or args.seeds < 1:
-        print("slim eval hrl: --goals and --seeds must be >= 1", file=sys.stderr)
+    if args.goals < 1 or args.seeds < 1 or args.first_seed < 0:
+        print("slim eval hrl: --goals and --seeds must be >= 1, --first-seed >= 0", file=sys.stderr)
         return 2
-    seeds = tuple(range(args.seeds))
+    seeds = tuple(range(args.first_seed, args.first_seed + args.seeds))
     try:
         if args.zero_shot:
             summary = evaluate_zero_shot(args.checkpoint, args.task, args.goals, seeds, args.threads)

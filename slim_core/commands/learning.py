@@ -228,6 +228,8 @@ def model_card(state: dict, summary: dict, policy_name: str) -> str:
     from slim_core.learning.config import TrainConfig
 
     config = TrainConfig.from_json(state["config"])
+    if config.task:
+        return downstream_model_card(state, config, summary, policy_name)
     critics = ", ".join(f"{c.name} ({' + '.join(c.rewards)})" for c in config.critics)
     prior = "uniform on S^5" if config.skill_kappa == 0 else "vMF around the first axis"
     behaviour = ""
@@ -251,6 +253,40 @@ observation (`slim_core.layout.OBS`) and a unit skill vector z in R^6; output: t
 | coverage | {summary["coverage_mean"]:.1f} +- {summary["coverage_std"]:.1f} of {summary["coverage_cells"]} cells (per seed: {summary["coverage"]}) |
 | safety ratio | {summary["safety_ratio_mean"]:.4f} +- {summary["safety_ratio_std"]:.4f} (per seed: {", ".join(f"{v:.4f}" for v in summary["safety_ratio"])}) |
 {behaviour}| evaluation | `slim eval skills`: {summary["n_skills"]} skills x {summary["steps"]} steps, deterministic actions, seeds {summary["seeds"]}; metrics from `slim_core.metrics` |
+
+Full configuration (JSON):
+
+```json
+{state["config"]}
+```
+"""
+
+
+def downstream_model_card(state: dict, config, summary: dict, policy_name: str) -> str:
+    """The generated card of a downstream policy (HRL or PPO from scratch), scored by ``slim eval hrl``."""
+    if summary.get("task") != config.task:
+        raise ValueError(f"the evaluation summary is not a `slim eval hrl --task {config.task}` one")
+    unit = "m" if config.task == "position" else "rad"
+    if config.gripper_action:
+        what = f"PPO from scratch: pi(a | s, goal), the 7-D low-level action conditioned on the {config.task} goal"
+        loader = "`slim_core.learning.policy.SkillPolicy.load`"
+    else:
+        what = (f"an HRL policy: pi(z | s, goal) picks a skill z (6-D Gaussian mean, normalized onto the sphere) every "
+                f"{config.steps_per_selection} steps for the frozen skill policy `{config.skills_path}`")
+        loader = "`slim_core.control.hrl.HighLevelPolicy.load` (or `--controller hrl:PATH`)"
+    per_seed = lambda key, fmt: ", ".join(format(v, fmt) for v in summary[key])  # noqa: E731
+    return f"""# {config.name} policy
+
+`{policy_name}`: {what}, loaded with {loader} (torch `weights_only=True`).
+
+| | |
+|---|---|
+| task | {config.task} matching; episodes of {config.episode_steps} low-level steps; reward: progress toward the goal in thresholds plus a success bonus of {config.success_bonus} |
+| training | {state["env_steps"]:,} low-level env steps, {state["iteration"]} iterations, {state["wall_seconds"] / 60:.1f} min wall time, seed {state["seed"]}, CPU; {config.n_envs} envs x {config.rollout_steps} decisions per iteration |
+| success rate | {summary["success_rate_mean"]:.3f} +- {summary["success_rate_std"]:.3f} (per seed: {per_seed("success_rate", ".3f")}) |
+| final distance | {summary["final_distance_mean"]:.3f} +- {summary["final_distance_std"]:.3f} {unit} |
+| safety rate | {summary["safety_rate_mean"]:.4f} (per seed: {per_seed("safety_rate", ".4f")}) |
+| evaluation | `slim eval hrl --task {config.task}`: {summary["n_goals"]} goals per seed, one episode each, deterministic; goal seeds 10000 + {summary["seeds"]} |
 
 Full configuration (JSON):
 
