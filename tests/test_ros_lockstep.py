@@ -1,6 +1,6 @@
-"""Deterministic lockstep, end to end with real rclpy: a five-point Path sent through `slim ros send`
-(by `slim ros follow`) is followed step for step as `slim eval trajectories --safety-monitor`
-follows it on the same seed and policy."""
+"""Deterministic lockstep with real rclpy: panda_sim waits for the answer to its state, and a
+five-point Path sent through `slim ros send` (by `slim ros follow`) is followed step for step as
+`slim eval trajectories --safety-monitor` follows it on the same seed and policy."""
 
 from __future__ import annotations
 
@@ -15,6 +15,9 @@ from slim_core.recording import topics as rec
 from slim_core.recording.analyze import plan_arrays_from_bag
 from slim_core.recording.bag import BagReader
 from slim_core.runtime.graph import REPO_ROOT
+from slim_core.runtime.sim_loop import SIM_CLOCK_START_NS
+from slim_ros.plumbing import stamp_ns
+from ros_support import start_graph
 
 POLICY = REPO_ROOT / "policies" / "slim_pose" / "policy.pt"  # trained skills with phi: the cube moves, points are reached
 STEPS_PER_POINT = 10
@@ -39,6 +42,30 @@ def _rollout():
                           trajectories=("straight",), arrangements=())
     [row] = evaluate_trajectory_rows(policy, make_selector("zero_shot", policy, task="position"), config, [get_trajectory("straight")], progress=False)
     return row
+
+
+def test_a_lockstep_simulator_waits_for_the_command_stamped_with_its_state_and_republishes_it():
+    graph = start_graph({"panda_sim": {"lockstep": True, "publish_clock": True, "command_source": "probe"}})
+    try:
+        probe = graph.probe
+        publisher = probe.pub_command
+        # The probe joined after the first state: the republished one reaches it; no step without an answer.
+        graph.spin_until(lambda: len(probe.observations) >= 2, 5, "the waiting state, republished")
+        assert {stamp_ns(o.header.stamp) for o in probe.observations} == {SIM_CLOCK_START_NS}
+        graph.spin_until(lambda: publisher.get_subscription_count() >= 1, 5, "the simulator on /slim/arm_command")
+
+        def command(stamp: int):
+            msg = probe.joy([0.0] * 6, buttons=(0,))
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            return msg
+
+        publisher.publish(command(SIM_CLOCK_START_NS + 1))  # not the answer to the state it waits in
+        graph.spin_until(lambda: any("not the answer to the current state" in s for s in probe.statuses("panda_sim")), 5, "the refusal")
+        publisher.publish(command(SIM_CLOCK_START_NS))
+        graph.spin_until(lambda: stamp_ns(probe.observations[-1].header.stamp) > SIM_CLOCK_START_NS, 5, "one step")
+        assert stamp_ns(probe.observations[-1].header.stamp) == SIM_CLOCK_START_NS + 50_000_000
+    finally:
+        graph.shutdown()
 
 
 def test_slim_ros_follow_in_lockstep_is_slim_eval_trajectories_with_the_monitor(tmp_path):

@@ -132,7 +132,7 @@ class PandaSim(Node):
         answers_latest = self.loop.submit(action, received)
         # Lockstep (only the answer gets here), unthrottled, or catching up after a stall: the answer
         # to the last observation steps at once.
-        if self.lockstep or answers_latest and (self.pacer is None or self.pacer.behind(time.perf_counter())):
+        if self.lockstep or (answers_latest and (self.pacer is None or self.pacer.behind(time.perf_counter()))):
             self.advance()
 
     def on_timer(self) -> None:
