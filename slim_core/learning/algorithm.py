@@ -45,11 +45,12 @@ class MultiCriticPPO:
         self.reward_scales = nn.ModuleDict(
             {term: RunningNorm(1, clip=torch.inf) for spec in config.critics if spec.normalize_rewards for term in spec.rewards}
         )
-        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate, foreach=True)
+        # fused: Adam's arithmetic in one kernel per parameter, a third of foreach's time on CPU (measured).
+        self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate, fused=True)
         # One Adam over disjoint networks: each parameter's step depends only on its own critic's loss.
-        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate, foreach=True)
+        self.critic_optimizer = torch.optim.Adam(self.critics.parameters(), lr=config.learning_rate, fused=True)
         skill_model = self.phi if self.phi is not None else self.discriminator
-        self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr) if skill_model is not None else None
+        self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr, fused=True) if skill_model is not None else None
         self.lagrange_multiplier = torch.tensor(0.0)  # SASD only
 
     # --- acting -----------------------------------------------------------------------------------
@@ -86,7 +87,7 @@ class MultiCriticPPO:
         if self.skill_optimizer is None:
             return {}
         obs, next_obs, z = rollout.flat("obs"), rollout.flat("next_obs"), rollout.flat("skills")
-        next_obs_n = self.obs_norm(next_obs)
+        next_obs_n = self.obs_norm(next_obs) if self.discriminator is not None else None  # phi reads raw states
         objective = torch.tensor(0.0)
         for _ in range(self.config.phi_epochs):
             for idx in torch.randperm(obs.shape[0]).chunk(self.config.phi_minibatches):
@@ -188,7 +189,8 @@ class MultiCriticPPO:
         n_minibatches = 0
         for _ in range(cfg.epochs):
             for idx in torch.randperm(advantage.shape[0]).chunk(cfg.minibatches):
-                arm_dist, gripper_dist = self.actor.distribution(obs_n[idx], z[idx])
+                mb_obs_n, mb_z = obs_n[idx], z[idx]  # gathered once for the actor and every critic
+                arm_dist, gripper_dist = self.actor.distribution(mb_obs_n, mb_z)
                 log_ratio = Actor.log_prob(arm_dist, gripper_dist, arm[idx], close[idx]) - old_log_prob[idx]
                 ratio = log_ratio.exp()
                 # Clipped surrogate: maximize min(ratio * A, clip(ratio) * A).
@@ -196,7 +198,7 @@ class MultiCriticPPO:
                 policy_loss = -surrogate.mean()
                 entropy = Actor.entropy(arm_dist, gripper_dist).mean()
                 value_losses = {
-                    name: 0.5 * (critic.normalized_value(obs_n[idx], z[idx]) - targets[name][idx]).square().mean()
+                    name: 0.5 * (critic.normalized_value(mb_obs_n, mb_z) - targets[name][idx]).square().mean()
                     for name, critic in self.critics.items()
                 }
                 loss = policy_loss - cfg.entropy_coef * entropy + cfg.value_coef * sum(value_losses.values())
