@@ -59,8 +59,8 @@ class SkillEmbedding:
 
     def __init__(self, module: StatePhi) -> None:
         self.module = module
-        # A snapshot for acting: W / sigma_max(W) baked into plain weights once (an exact SVD per layer
-        # per call cost ~40 ms a call on 2 cores); build a new SkillEmbedding after phi trains on.
+        # A snapshot for acting: W / sigma_max(W) baked into plain weights once (an exact spectral norm
+        # per layer per call cost ~40 ms a call on 2 cores, with SVDs); build a new SkillEmbedding after phi trains on.
         with torch.no_grad():
             self._frozen = torch.nn.Sequential(*(_plain_copy(layer) for layer in module.net))
 
