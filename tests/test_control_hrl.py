@@ -106,3 +106,44 @@ def test_downstream_curve_averages_seeds_on_one_step_grid_and_draws(tmp_path):
         (tmp_path / "c").mkdir()
         (tmp_path / "c" / "metrics.csv").write_text("env_steps,rewards/reach\n1,2\n")
         success_curve([tmp_path / "c"])
+
+
+class ScriptedPusher:
+    """Skills that steer by construction (a test double of the frozen skill policy, on the real world):
+    z's first two components are the direction in which the closed gripper pushes the cube, at 3 mm
+    per step once it stands behind it. The HRL learner is what is under test, not learned skills."""
+
+    def act(self, obs: np.ndarray, z: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        cube, tool = OBS.get(obs, "object_pos"), OBS.get(obs, "ee_pos")
+        direction = np.zeros_like(cube)
+        direction[:, :2] = z[:, :2] / np.maximum(np.linalg.norm(z[:, :2], axis=1, keepdims=True), 1e-8)
+        behind = cube - 0.06 * direction
+        behind[:, 2] = 0.03
+        above = behind.copy()
+        above[:, 2] = 0.10
+        offset = tool - behind
+        aligned = np.linalg.norm(offset[:, :2], axis=1) < 0.02
+        pushing = aligned & (offset[:, 2] < 0.02)
+        target = np.where(pushing[:, None], cube + 0.1 * direction, np.where(aligned[:, None], behind, above))
+        limit = np.where(pushing, 0.1, 1.0)[:, None]
+        arm = np.clip((target - tool) / 0.03, -limit, limit)
+        return np.concatenate([arm, np.zeros_like(arm), np.ones((len(obs), 1))], axis=1)
+
+
+def test_a_short_hrl_run_improves_its_return_on_an_easy_goal_set(tmp_path):
+    from slim_core.control.hrl import GoalCollector
+    from slim_core.learning.runner import Trainer
+    from slim_core.tasks.position import PositionGoals
+
+    # One goal, on the table's +y edge, out of reach of one push (no success bonus: the return is the
+    # dense progress alone); one decision of 50 steps per episode, so the task is a contextual bandit.
+    easy = PositionGoals(center=(0.5, 0.25), size=0.0, max_lift=0.0, table_fraction=1.0)
+    config = downstream_config("position", default_policy_path(), n_envs=8, rollout_steps=8, minibatches=2, epochs=5,
+                               episode_steps=50, steps_per_selection=50, learning_rate=3e-3)
+    trainer = Trainer(config, tmp_path / "hrl", seed=0, threads=1, collector=GoalCollector)
+    task = trainer.collector.task
+    task.sampler, task.skills = easy, ScriptedPusher()
+    task.goals = easy.sample(task.rng, config.n_envs)
+    returns = [trainer.train_iteration()["rewards/task"] for _ in range(8)]
+    # Random skills push every way (progress ~0); pushing toward +y gains ~1.3 thresholds per episode.
+    assert np.mean(returns[-3:]) > np.mean(returns[:2]) + 0.15, returns
