@@ -59,7 +59,11 @@ def discovery_reward(phi, obs, next_obs, z):
     """Eq. 5 on torch tensors: (phi(s') - phi(s))^T z, one forward pass for both states."""
     import torch
 
-    phi_s, phi_next = phi(torch.cat([obs, next_obs])).chunk(2)
+    return discovery_reward_from(*phi(torch.cat([obs, next_obs])).chunk(2), z)
+
+
+def discovery_reward_from(phi_s, phi_next, z):
+    """Eq. 5 from phi's values: (phi(s') - phi(s))^T z."""
     return ((phi_next - phi_s) * z).sum(-1)
 
 

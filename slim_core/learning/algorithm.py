@@ -12,6 +12,8 @@ One iteration, in the paper's order (``update``):
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
@@ -21,7 +23,21 @@ from slim_core.learning.config import TrainConfig
 from slim_core.learning.networks import Actor, Critic, RunningNorm, StatePhi, VmfDiscriminator
 from slim_core.learning.skills import skill_log_prob
 from slim_core.learning.storage import Rollout
-from slim_core.rewards import diayn_reward, discovery_reward, reach_reward, safety_reward, terminal_value
+from slim_core.rewards import diayn_reward, discovery_reward, discovery_reward_from, reach_reward, safety_reward, terminal_value
+
+
+def on_rows_and_successors(
+    f: Callable[..., torch.Tensor], rows: tuple[torch.Tensor, ...], successors: tuple[torch.Tensor, ...], successor_is_next_row: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """f on every row's input and on every successor's, (T, N, ...) each, evaluating f once per
+    distinct input: a successor that is the next row's own input reuses that row's value, so f runs
+    on every row plus the successors that differ (the last row, episode ends, skill changes)."""
+    current = f(*rows)
+    successor = torch.empty_like(current)
+    successor[:-1] = current[1:]
+    other = ~successor_is_next_row
+    successor[other] = f(*(x[other] for x in successors))
+    return current, successor
 
 
 def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
@@ -112,7 +128,8 @@ class MultiCriticPPO:
             elif term == "task":
                 terms[term] = rollout.task_reward
             elif term == "discovery":
-                terms[term] = discovery_reward(self.phi, rollout.obs, rollout.next_obs, rollout.skills)
+                phi_s, phi_next = on_rows_and_successors(self.phi, (rollout.obs,), (rollout.next_obs,), rollout.successor_is_next_row)
+                terms[term] = discovery_reward_from(phi_s, phi_next, rollout.skills)
             elif term == "diayn":
                 log_p = torch.as_tensor(skill_log_prob(rollout.skills.numpy(), self.config.skill_kappa)).float()
                 log_q = self.discriminator.log_q(self.obs_norm(rollout.next_obs), rollout.skills)
@@ -138,21 +155,12 @@ class MultiCriticPPO:
         self, rollout: Rollout, rewards: dict[str, torch.Tensor]
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor], dict[str, float]]:
         """Lines 5-8: per critic, V_i(s, z), V_i(s', z'), GAE advantages and returns (T, N)."""
-        obs_n = self.obs_norm(rollout.obs)
-        # Within an episode and a skill segment the successor (s_{t+1}, z_{t+1}) is row t+1's own
-        # input, so V is evaluated once per distinct input: on every row, plus the successors that
-        # differ (the last row, episode ends, skill changes).
-        successor_is_next_row = torch.zeros(rollout.obs.shape[:2], dtype=torch.bool)
-        successor_is_next_row[:-1] = (rollout.next_obs[:-1] == rollout.obs[1:]).all(-1) & (rollout.next_skills[:-1] == rollout.skills[1:]).all(-1)
-        other = ~successor_is_next_row
-        other_next_obs_n, other_next_skills = self.obs_norm(rollout.next_obs[other]), rollout.next_skills[other]
+        obs_n, next_obs_n, same = self.obs_norm(rollout.obs), self.obs_norm(rollout.next_obs), rollout.successor_is_next_row
         advantages, returns, stats = {}, {}, {}
         for name, (reward, terminal) in self.critic_rewards(rewards).items():
-            critic = self.critics[name]
-            values = critic.value(obs_n, rollout.skills)
-            next_values = torch.empty_like(values)
-            next_values[:-1] = values[1:]
-            next_values[other] = critic.value(other_next_obs_n, other_next_skills)
+            values, next_values = on_rows_and_successors(
+                self.critics[name].value, (obs_n, rollout.skills), (next_obs_n, rollout.next_skills), same
+            )
             advantages[name], returns[name] = generalized_advantages(
                 reward, values, next_values, rollout.terminated, rollout.dones, self.config.gamma, self.config.gae_lambda, terminal
             )

@@ -58,6 +58,14 @@ class Rollout:
     def dones(self) -> torch.Tensor:
         return torch.maximum(self.terminated, self.truncated)
 
+    @property
+    def successor_is_next_row(self) -> torch.Tensor:
+        """(T, N) bool: the successor (next_obs, next_skills) at t is row t+1's own input (obs, skills),
+        as within an episode and a skill segment."""
+        same = torch.zeros(self.obs.shape[:2], dtype=torch.bool)
+        same[:-1] = (self.next_obs[:-1] == self.obs[1:]).all(-1) & (self.next_skills[:-1] == self.skills[1:]).all(-1)
+        return same
+
     def insert(self, t: int, **values: torch.Tensor) -> None:
         """Write step ``t`` of the named fields (each (N, ...))."""
         for name, value in values.items():
