@@ -283,3 +283,17 @@ def test_init_from_starts_a_new_run_from_a_policys_actor_normalizer_and_phi(tmp_
     assert "missing.pt" in capsys.readouterr().err
     assert main(["train", "--resume", str(run), "--steps", "128", "--init-from", str(REPO / "policies" / "lsd" / "policy.pt")]) == 2
     assert "--resume continues the run" in capsys.readouterr().err
+
+
+def test_phi_is_baked_to_the_same_bits_whatever_torchs_thread_count():
+    threads = torch.get_num_threads()
+    try:
+        baked = []
+        for count in (1, 2):
+            torch.set_num_threads(count)
+            baked.append(SkillPolicy.load(REPO / "policies" / "slim_pose" / "policy.pt").phi._frozen.state_dict())
+            assert torch.get_num_threads() == count  # restored after baking
+    finally:
+        torch.set_num_threads(threads)
+    for key in baked[0]:
+        assert torch.equal(baked[0][key], baked[1][key]), key

@@ -9,7 +9,6 @@ import subprocess
 import sys
 
 import numpy as np
-import torch
 
 from slim_core.recording import topics as rec
 from slim_core.recording.analyze import plan_arrays_from_bag
@@ -30,14 +29,7 @@ def _rollout():
     from slim_core.learning.policy import SkillPolicy
     from slim_core.tasks.trajectories import get_trajectory
 
-    # Loaded on one torch thread, as the nodes load it (torch_threads: 1): phi's weights are baked
-    # at load, and a linear-algebra kernel's last bits may depend on the thread count.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        policy = SkillPolicy.load(POLICY)
-    finally:
-        torch.set_num_threads(threads)
+    policy = SkillPolicy.load(POLICY)  # phi baked on one thread whatever torch's count (SkillEmbedding)
     config = Table1Config(runs=1, steps_per_point=STEPS_PER_POINT, safety_monitor=True, seed=SEED, threads=1,
                           trajectories=("straight",), arrangements=())
     [row] = evaluate_trajectory_rows(policy, make_selector("zero_shot", policy, task="position"), config, [get_trajectory("straight")], progress=False)

@@ -127,16 +127,12 @@ def goal_conditioned_rollout(
         raise ValueError("max_steps and steps_per_selection must be >= 1")
     if world.config.episode_steps < max_steps:
         raise ValueError(f"the world's episodes ({world.config.episode_steps} steps) must last the rollout ({max_steps} steps): no reset mid-run")
-    import torch
+    from slim_core.learning.policy import one_torch_thread
 
     # Acting on one torch thread: a second one competing with MuJoCo's pool made each forward
     # pass ~20 ms instead of ~1 ms here (as in training, see slim_core.learning.runner).
-    torch_threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with one_torch_thread():
         return _rollout(world, policy, selector, source, max_steps, steps_per_selection, deterministic, progress, description, safety_monitor)
-    finally:
-        torch.set_num_threads(torch_threads)
 
 
 def _rollout(world, policy, selector, source, max_steps, steps_per_selection, deterministic, progress, description, safety_monitor) -> GoalRollout:

@@ -8,6 +8,8 @@ selector needs it), far smaller than a training checkpoint; ``SkillPolicy.load``
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +41,20 @@ def _check_layers(name: str, hidden) -> tuple[int, ...]:
     return hidden
 
 
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block on one torch thread, then restore the count. Acting beside MuJoCo's thread pool
+    wants one (a second thread competing with the pool made a forward pass ~20x slower), and phi's
+    baked weights are then the same bits on every machine and thread setting (the spectral norm's
+    eigvalsh sums in a thread-dependent order)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
 def default_policy_path() -> Path:
     """The shipped policy: policies/slim/policy.pt in the repository."""
     return REPO_ROOT / "policies" / "slim" / "policy.pt"
@@ -61,7 +77,7 @@ class SkillEmbedding:
         self.module = module
         # A snapshot for acting: W / sigma_max(W) baked into plain weights once (an exact spectral norm
         # per layer per call cost ~40 ms a call on 2 cores, with SVDs); build a new SkillEmbedding after phi trains on.
-        with torch.no_grad():
+        with torch.no_grad(), one_torch_thread():
             self._frozen = torch.nn.Sequential(*(_plain_copy(layer) for layer in module.net))
 
     def _forward(self, obs: torch.Tensor) -> torch.Tensor:
