@@ -100,6 +100,13 @@ def test_downstream_curve_averages_seeds_on_one_step_grid_and_draws(tmp_path):
     np.testing.assert_allclose(std, [0.0, 0.1, 0.1, 0.2])
     _, smooth, _ = success_curve([tmp_path / "a"], points=4, window=2)
     np.testing.assert_allclose(smooth, [0.0, 0.1, 0.3, 0.5])  # trailing mean of 2
+    # Weighted by finished episodes: an early iteration whose 2 finished episodes both succeeded
+    # counts 2 of 42; the curve starts once a window holds min_episodes episodes.
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "metrics.csv").write_text("env_steps,charts/episodes,charts/success_rate\n100,2,1.0\n200,40,0.0\n300,40,0.5\n")
+    steps, weighted, _ = success_curve([tmp_path / "w"], points=2, window=2, min_episodes=32)
+    np.testing.assert_allclose(steps, [200, 300])
+    np.testing.assert_allclose(weighted, [2 / 42, 20 / 80])
     out = plot_downstream({"hrl": [tmp_path / "a", tmp_path / "b"]}, {"zero-shot": 0.08}, tmp_path / "fig.png")
     assert out.stat().st_size > 10_000
     with pytest.raises(ValueError, match="success_rate"):

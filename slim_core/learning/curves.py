@@ -74,23 +74,30 @@ def plot_training_curves(run_dir: str | Path, out: str | Path | None = None) -> 
     return save_figure(fig, out if out is not None else run_dir / "training.png", dpi=110)
 
 
-def success_curve(run_dirs: list[str | Path], points: int = 50, window: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Training success rate (``charts/success_rate``, a moving mean over ``window`` iterations)
-    of several seeds on one env-step grid (up to the shortest run): (steps, mean, std over seeds)."""
+def success_curve(run_dirs: list[str | Path], points: int = 50, window: int = 10, min_episodes: int = 32) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Training success rate of several seeds on one env-step grid (up to the shortest run):
+    (steps, mean, std over seeds). Per run, a trailing window of ``window`` logged iterations,
+    each weighted by its finished episodes (``charts/episodes``, where logged): the first
+    iterations finish only the episodes that reached their goal early, so an unweighted mean
+    starts near 1. The curve starts once a window holds ``min_episodes`` finished episodes."""
     curves = []
     for run_dir in run_dirs:
         metrics = read_metrics(Path(run_dir) / "metrics.csv")
         if "charts/success_rate" not in metrics:
             raise ValueError(f"{run_dir}: no charts/success_rate (not a slim train-hrl run)")
-        steps, success = metrics["env_steps"], metrics["charts/success_rate"]
-        logged = ~np.isnan(success)
-        steps, success = steps[logged], success[logged]
-        # Trailing mean over the last `window` logged iterations (fewer at the start): no edge dip.
-        total = np.concatenate([[0.0], np.cumsum(success)])
-        first = np.maximum(0, np.arange(1, len(success) + 1) - window)
-        curves.append((steps, (total[1:] - total[first]) / (np.arange(1, len(success) + 1) - first)))
+        logged = ~np.isnan(metrics["charts/success_rate"])
+        steps, success = metrics["env_steps"][logged], metrics["charts/success_rate"][logged]
+        weighted = "charts/episodes" in metrics
+        episodes = metrics["charts/episodes"][logged] if weighted else np.ones_like(success)
+        reached_sum = np.concatenate([[0.0], np.cumsum(success * episodes)])
+        episode_sum = np.concatenate([[0.0], np.cumsum(episodes)])
+        last = np.arange(1, len(success) + 1)
+        first = np.maximum(0, last - window)
+        finished = episode_sum[last] - episode_sum[first]
+        enough = finished >= min(min_episodes, episode_sum[-1]) if weighted else np.ones(len(success), dtype=bool)
+        curves.append((steps[enough], (reached_sum[last] - reached_sum[first])[enough] / finished[enough]))
     end = min(c[0][-1] for c in curves)
-    grid = np.linspace(min(c[0][0] for c in curves), end, points)
+    grid = np.linspace(max(c[0][0] for c in curves), end, points)
     values = np.stack([np.interp(grid, s, v) for s, v in curves])
     return grid, values.mean(axis=0), values.std(axis=0)
 
