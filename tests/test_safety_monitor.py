@@ -9,7 +9,8 @@ import pytest
 from slim_core.layout import OBS
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.skills import sample_skills
-from slim_core.runtime.monitor import CLAMP, FORWARD, REPLACE, MonitorConfig, PostureDrift, SafetyMonitor, hold_action
+from slim_core.runtime.monitor import (CLAMP, FORWARD, REPLACE, BrakingPredictor, MonitorConfig, PostureDrift, SafetyMonitor,
+                                      hold_action)
 from slim_core.safety import SafetyConfig, indicator
 from slim_core.world.model import FINGER_STROKE, JOINT_LOWER, JOINT_VEL_MAX
 from slim_core.world.world import PandaWorld, WorldConfig
@@ -64,11 +65,16 @@ def test_held_adversarial_commands_never_enter_an_unsafe_state(monitor):
     assert kinds[CLAMP] + kinds[REPLACE] > 0
 
 
-def test_the_shipped_policy_is_rarely_changed_and_never_held(monitor):
-    policy = SkillPolicy.load(default_policy_path())
+@pytest.fixture(params=["slim", "slim_pose"])
+def shipped_policy(request) -> SkillPolicy:
+    """The shipped policy and the one that is to replace it."""
+    return SkillPolicy.load(default_policy_path().parents[1] / request.param / "policy.pt")
+
+
+def test_the_shipped_policy_is_rarely_changed_and_never_held(monitor, shipped_policy):
     z = sample_skills(4, np.random.default_rng(7), 0.0)
     world = PandaWorld(CONFIG, n_envs=4, seed=7)
-    entered, kinds = run_monitored(world, monitor, lambda obs: policy.act(obs, z), 25)
+    entered, kinds = run_monitored(world, monitor, lambda obs: shipped_policy.act(obs, z), 25)
     assert entered == 0
     # Clamps gather at the start of a skill (full commands from rest, where the OSC overshoots);
     # `slim bench safety` measures the fraction over 100 skills of 100 steps.
@@ -222,6 +228,57 @@ def test_a_joint_the_posture_term_still_turns_after_the_tool_stopped_does_not_ma
     world.set_observed_state(np.arange(1), POSTURE_TURN[None])
     entered, _ = run_monitored(world, monitor, lambda obs: POSTURE_TURN_COMMAND[None], 20)
     assert entered == 0
+
+
+# policies/slim_pose's skill 1 (4 skills, seed 7) at step 14: a fast downward command that the monitor
+# replaced by a hold ("braking"). After it the tool stands within 3 holds, but the posture term turns
+# joints 1 and 3 the opposite ways at up to 0.47 rad/s, still 0.31 rad/s after 12 holds, slowing down.
+POSTURE_TURN_SLOWING = np.array([
+    -0.2670980673666521, 0.09161872596934931, 0.2851086177852077, -2.5321973249127843,
+    -0.7820512157388784, 2.4819472739339665, 1.1722985261998795, 0.07999797078218182,
+    -0.2271342677563947, 1.1662176586683826, -0.17418450094624582, 0.5700759715858685,
+    -1.250430264527683, -0.1895410984731824, 0.15324899215650256, 6.482110142021934e-05,
+    0.4700935592551191, -0.10388133733342081, 0.024927597829903003, -0.007190303923266048,
+    -0.7070702225832801, 0.0071903039251947, -0.7070702223930696, 0.44645703195744985,
+    -0.029268143835325396, 0.13573408436249856, 0.20825066293501732, 0.967566274227096,
+    0.14180946462602062, -0.018364152795638036, -1.7711998462750523e-10, 3.597441821126573e-12,
+    -3.48650716288122e-14, -1.4259516604829444e-11, -7.021301709388851e-10, -3.060535554603604e-16,
+    0.06828644482692242, -0.20361524568852066, -0.30220910114611277, -0.4347816318997583,
+    0.5924660580226414, 0.4657137691389602,
+])
+POSTURE_TURN_SLOWING_COMMAND = np.array([
+    0.10732412338256836, -0.24972563982009888, -0.5391845703125, -0.258167028427124,
+    0.3201104402542114, 0.2081337422132492, -1.0,
+])
+
+
+def test_a_joint_still_turning_but_slowing_down_with_the_tool_standing_counts_as_braked(monitor):
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    world.set_observed_state(np.arange(1), POSTURE_TURN_SLOWING[None])
+    world.step(POSTURE_TURN_SLOWING_COMMAND[None])
+    holds = [world.step(hold_action(False)[None]).obs[0] for _ in range(monitor.config.max_brake_steps)]
+    assert np.abs(OBS.get(holds[-1], "joint_vel")[:7]).max() > monitor.config.braked_joint_speed
+    monitor.observe(POSTURE_TURN_SLOWING)
+    decision = monitor.decide(POSTURE_TURN_SLOWING_COMMAND)
+    # Before, no state within max_brake_steps holds had every joint below braked_joint_speed: held.
+    assert decision.kind == FORWARD and decision.fired == ()
+    world.set_observed_state(np.arange(1), POSTURE_TURN_SLOWING[None])
+    entered, _ = run_monitored(world, monitor, lambda obs: POSTURE_TURN_SLOWING_COMMAND[None], 20)
+    assert entered == 0
+
+
+def test_a_joint_turning_fast_with_the_tool_standing_is_braked_only_while_it_slows_down():
+    predictor = BrakingPredictor(CONFIG, 2, MonitorConfig())
+    state = np.repeat(POSTURE_TURN_SLOWING[None], 2, axis=0)
+    for name in ("ee_linvel", "ee_angvel"):
+        OBS.get(state, name)[:] = 0.0
+    OBS.get(state, "joint_vel")[:, :7] = 0.0
+    OBS.get(state, "joint_vel")[:, 0] = 0.4
+    before = np.array([[0.41] + [0.0] * 6, [0.5] + [0.0] * 6])  # barely slower; 20 % slower
+    moving, turning, _ = predictor._braking(state, before)
+    assert moving.tolist() == [True, False] and turning.tolist() == [False, True]
+    OBS.get(state, "ee_linvel")[:, 2] = 2 * MonitorConfig().braked_tool_speed  # a tool still moving
+    assert predictor._braking(state, before)[0].all()
 
 
 def test_the_safety_bench_plays_every_constant_command_from_two_of_its_eight_start_states():

@@ -84,12 +84,15 @@ class MonitorConfig:
     """holds played after the command at most; a trajectory whose arm has not braked by then is
     unsafe. The tool brakes in 2-3, but with the tool standing the posture term can still turn a
     joint faster than ``braked_joint_speed`` for a few more (peaking about 0.2 s after the command,
-    settling in 0.3-0.4 s): the twin plays those holds too rather than give up on the command."""
+    settling in 0.3-0.4 s): the twin plays those holds too rather than give up on the command, and a
+    joint still turning that fast but slowing down fast enough counts as braked (``braked_joint_speed``)."""
     braked_joint_speed: float = 0.3
-    """the arm counts as braked when every joint is slower than this (rad/s: the posture
-    term may still turn the joints while the tool stands) ..."""
+    """the arm counts as braked when the tool is slower than ``braked_tool_speed`` and every joint
+    is slower than this (rad/s), or still turning but slowing down at least as fast as a decay
+    with time constant ``settle_s`` (the posture term's turn with the tool standing: see
+    ``BrakingPredictor._braking``)."""
     braked_tool_speed: float = 0.05
-    """... and the tool slower than this (m/s and rad/s)."""
+    """the tool's braked speed (m/s and rad/s)."""
     settle_s: float = 1.0
     """a braked arm still creeps while the controller's null-space posture term settles
     (about a second, slowing down): the last predicted state, moved on by this much of its
@@ -208,6 +211,8 @@ class BrakingPredictor:
         self._rows = np.arange(n_candidates)
         self._self_collision = SelfCollisionChecker(self.world.model)
         self._drift = PostureDrift(self.world.model, config.gains)
+        # A turning joint counts as braking when its speed falls over one step by this factor or more.
+        self._decay_per_step = float(np.exp(-config.control_dt / monitor.settle_s)) if monitor.settle_s > 0 else 0.0
 
     def pose_mismatch(self, obs: np.ndarray) -> float:
         """How far the tool pose in ``obs`` (42,) is from the forward kinematics of its joints."""
@@ -230,6 +235,7 @@ class BrakingPredictor:
         fired = {name: np.zeros(len(actions), dtype=bool) for name in CONSTRAINTS}
         depth = {name: np.zeros(len(actions)) for name in POSITION_CONSTRAINTS}
         step_actions = actions
+        joint_speed = np.abs(OBS.get(obs, "joint_vel")[:7])[None]
         for step in range(1 + cfg.max_brake_steps):
             result = world.step(step_actions)
             finite = np.all(np.isfinite(result.obs), axis=1)
@@ -239,7 +245,7 @@ class BrakingPredictor:
             if not judged.any():
                 return Trajectories(fired, depth, np.zeros(len(actions), dtype=bool))
             self._deepen(depth, result.obs, judged)
-            moving = self._moving(result.obs)
+            moving, turning, joint_speed = self._braking(result.obs, joint_speed)
             # Judged once every trajectory has braked or already fired: a fired one stays unsafe.
             if step >= cfg.min_brake_steps and not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
                 break
@@ -249,6 +255,10 @@ class BrakingPredictor:
         # apart at every CLEARANCE_EVERY-th point (the clearance margin covers the stretch between).
         rows = np.flatnonzero(judged)
         path = self._drift.path(OBS.get(result.obs[rows], "joint_pos"))  # (R, S, 8)
+        # A joint braked while still turning (``_braking``) has up to settle_s of its speed left to
+        # turn on top of where the drift carries it: the whole path is judged moved on by that much.
+        turn = cfg.settle_s * OBS.get(result.obs[rows], "joint_vel")[:, :7]
+        path[:, :, :7] += np.where(turning[rows, None], turn, 0.0)[:, None, :]
         drifted = np.repeat(result.obs[rows, None, :], path.shape[1], axis=1)
         OBS.get(drifted, "joint_pos")[:] = path
         joints = self.world.safety.position_depth(drifted)["joint_position"].max(axis=1)
@@ -278,12 +288,29 @@ class BrakingPredictor:
         OBS.get(settled, "ee_pos")[:] += t * OBS.get(obs, "ee_linvel")
         return settled
 
-    def _moving(self, obs: np.ndarray) -> np.ndarray:
+    def _braking(self, obs: np.ndarray, previous_joint_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K, 42) states and the (K, 7) joint speeds one control step before -> (K,) still moving,
+        (K,) braked with a joint still turning at ``braked_joint_speed`` or faster, and the (K, 7)
+        joint speeds now.
+
+        With the tool standing, what still turns a joint is the controller's null-space posture term
+        (``slim_core.world.osc``), critically damped (2 sqrt(k)): it does not oscillate, and once past
+        its peak a joint's speed v falls at a rate r = -dv/dt / v that only grows (toward sqrt(k)), so
+        the turn it has left is at most v / r. A joint whose speed fell over the last step by at least
+        e^(-dt/settle_s) has r >= 1/settle_s now (r only grew over that step), so at most settle_s * v
+        left to turn: the stretch ``_settled`` moves the state on by, and that ``rollout`` adds to the
+        posture drift's path of such a joint before judging its limits and clearance. Its speed only
+        falls, so it stays below the joint speed limit the rollout's states are below. That is exact
+        for the decoupled null-space dynamics the gains are set for; on the coupled arm it is a model,
+        like ``PostureDrift``, and the margins are its allowance."""
         cfg = self.monitor
-        joints = np.abs(OBS.get(obs, "joint_vel")[:, :7]).max(axis=1)
-        linear = np.linalg.norm(OBS.get(obs, "ee_linvel"), axis=1)
-        angular = np.linalg.norm(OBS.get(obs, "ee_angvel"), axis=1)
-        return (joints >= cfg.braked_joint_speed) | (linear >= cfg.braked_tool_speed) | (angular >= cfg.braked_tool_speed)
+        joint_speed = np.abs(OBS.get(obs, "joint_vel")[:, :7])
+        tool_moving = ((np.linalg.norm(OBS.get(obs, "ee_linvel"), axis=1) >= cfg.braked_tool_speed)
+                       | (np.linalg.norm(OBS.get(obs, "ee_angvel"), axis=1) >= cfg.braked_tool_speed))
+        fast = joint_speed >= cfg.braked_joint_speed
+        slowing = joint_speed <= previous_joint_speed * self._decay_per_step
+        moving = tool_moving | np.any(fast & ~slowing, axis=1)
+        return moving, ~moving & np.any(fast, axis=1), joint_speed
 
 
 @dataclass(frozen=True)
