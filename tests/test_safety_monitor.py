@@ -267,7 +267,7 @@ def test_a_joint_still_turning_but_slowing_down_with_the_tool_standing_counts_as
     assert entered == 0
 
 
-def test_a_joint_turning_fast_with_the_tool_standing_is_braked_only_while_it_slows_down():
+def test_a_joint_turning_fast_with_the_tool_standing_counts_as_braking_only_while_it_slows_down():
     predictor = BrakingPredictor(CONFIG, 2, MonitorConfig())
     state = np.repeat(POSTURE_TURN_SLOWING[None], 2, axis=0)
     for name in ("ee_linvel", "ee_angvel"):
@@ -276,9 +276,9 @@ def test_a_joint_turning_fast_with_the_tool_standing_is_braked_only_while_it_slo
     OBS.get(state, "joint_vel")[:, 0] = 0.4
     before = np.array([[0.41] + [0.0] * 6, [0.5] + [0.0] * 6])  # barely slower; 20 % slower
     moving, turning, _ = predictor._braking(state, before)
-    assert moving.tolist() == [True, False] and turning.tolist() == [False, True]
+    assert moving.all() and turning.tolist() == [False, True]
     OBS.get(state, "ee_linvel")[:, 2] = 2 * MonitorConfig().braked_tool_speed  # a tool still moving
-    assert predictor._braking(state, before)[0].all()
+    assert not predictor._braking(state, before)[1].any()
 
 
 def test_the_safety_bench_plays_every_constant_command_from_two_of_its_eight_start_states():

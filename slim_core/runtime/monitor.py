@@ -250,6 +250,9 @@ class BrakingPredictor:
             if step >= cfg.min_brake_steps and not np.any(moving & ~np.logical_or.reduce(list(fired.values()))):
                 break
             step_actions = holds
+        # Only a trajectory still moving after max_brake_steps holds may count as braked by a joint that
+        # is still turning (``_braking``): one braked earlier keeps being judged from its later states.
+        moving &= ~turning
         self._deepen(depth, self._settled(result.obs), judged)
         # Then the posture term's drift with the tool held: joint limits all along it, robot geoms
         # apart at every CLEARANCE_EVERY-th point (the clearance margin covers the stretch between).
@@ -289,9 +292,10 @@ class BrakingPredictor:
         return settled
 
     def _braking(self, obs: np.ndarray, previous_joint_speed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(K, 42) states and the (K, 7) joint speeds one control step before -> (K,) still moving,
-        (K,) braked with a joint still turning at ``braked_joint_speed`` or faster, and the (K, 7)
-        joint speeds now.
+        """(K, 42) states and the (K, 7) joint speeds one control step before -> (K,) still moving (the
+        tool at ``braked_tool_speed`` or faster, or a joint at ``braked_joint_speed`` or faster), (K,)
+        moving only by joints that still turn but slow down fast enough to count as braked, and the
+        (K, 7) joint speeds now.
 
         With the tool standing, what still turns a joint is the controller's null-space posture term
         (``slim_core.world.osc``), critically damped (2 sqrt(k)): it does not oscillate, and once past
@@ -309,8 +313,8 @@ class BrakingPredictor:
                        | (np.linalg.norm(OBS.get(obs, "ee_angvel"), axis=1) >= cfg.braked_tool_speed))
         fast = joint_speed >= cfg.braked_joint_speed
         slowing = joint_speed <= previous_joint_speed * self._decay_per_step
-        moving = tool_moving | np.any(fast & ~slowing, axis=1)
-        return moving, ~moving & np.any(fast, axis=1), joint_speed
+        turning = ~tool_moving & np.any(fast, axis=1) & np.all(slowing | ~fast, axis=1)
+        return tool_moving | np.any(fast, axis=1), turning, joint_speed
 
 
 @dataclass(frozen=True)
