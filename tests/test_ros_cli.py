@@ -23,17 +23,17 @@ def test_slim_ros_run_drives_the_arm_and_records(tmp_path):
     bag = tmp_path / "bag"
     result = subprocess.run(
         [sys.executable, "-m", "slim_core.cli", "ros", "run", "--skill", "1", "0", "0", "0", "0", "0",
-         "--duration", "3", "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
+         "--duration", "5", "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
         capture_output=True, text=True, timeout=180,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     stats = json.loads(result.stdout.strip().splitlines()[-1])
-    # 3 s at 20 Hz after start-up: the executor answered observations through the monitor (at least
-    # 10 of ~60: a loaded CI machine spends part of the 3 s starting the five processes).
-    assert stats["commands"] >= 10 and stats["steps"] >= 10
+    # 5 s at 20 Hz after start-up: the executor answered observations through the monitor (5 s, not
+    # 3: a loaded CI machine spent part of 3 s starting the processes and gave 18 commands).
+    assert stats["commands"] >= 20 and stats["steps"] >= 20
     assert stats["requested_control_rate_hz"] == 20.0
     counts = BagReader(bag).counts()
-    assert counts[rec.ARM_COMMAND_REQUEST] >= 10 and counts[rec.ARM_COMMAND] >= 10
+    assert counts[rec.ARM_COMMAND_REQUEST] >= 20 and counts[rec.ARM_COMMAND] >= 20
     assert counts.get(rec.SKILL, 0) == 0  # the skill came as a parameter, not as a message
     for node in ("panda_sim", "skill_executor", "safety_monitor", "recorder"):
         assert (tmp_path / "logs" / f"{node}.log").is_file()
