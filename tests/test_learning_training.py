@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from slim_core.cli import main
+from slim_core.layout import OBS
 from slim_core.learning.checkpoint import load_checkpoint
 from slim_core.learning.config import CriticSpec, TrainConfig, get_config
 from slim_core.learning.policy import SkillPolicy, default_policy_path
@@ -297,3 +298,15 @@ def test_phi_is_baked_to_the_same_bits_whatever_torchs_thread_count():
         torch.set_num_threads(threads)
     for key in baked[0]:
         assert torch.equal(baked[0][key], baked[1][key]), key
+
+
+def test_held_start_curriculum_reaches_the_training_worlds_and_survives_resume(tmp_path):
+    trainer = Trainer(get_config("slim", **TINY, held_start_prob=1.0), tmp_path / "held", seed=0, threads=1, world_config=SHORT_EPISODES)
+    obs = trainer.world.observe()
+    assert trainer.world.config.episode_steps == 20  # the caller's world, with the curriculum added
+    np.testing.assert_allclose(OBS.get(obs, "ee_pos"), OBS.get(obs, "object_pos"), atol=1e-3)  # every start held
+    trainer.train(Budget(env_steps=64), progress=False)
+    resumed = Trainer.resume(tmp_path / "held", threads=1)
+    assert resumed.config.held_start_prob == 1.0 and resumed.world.config.held_start_prob == 1.0
+    with pytest.raises(ValueError, match="held_start_prob"):
+        get_config("slim", held_start_prob=2.0)

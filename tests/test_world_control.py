@@ -126,3 +126,35 @@ def test_osc_decouples_the_task_and_keeps_posture_in_the_null_space():
     # Pose error alone (posture met): unit-mass task dynamics, xdd = Kp e.
     tau = osc_torques(jac, mass, q, np.zeros((4, 7)), error, zeros6, posture=q, damping=np.full(7, 0.5), gains=gains)
     assert np.allclose(task_acc(tau), error * [100, 100, 100, 50, 50, 50])
+
+
+def test_held_starts_put_the_cube_between_closed_fingers_and_a_rise_lifts_it():
+    world = PandaWorld(WorldConfig(held_start_prob=1.0), n_envs=8, seed=5, n_threads=1)
+    obs = world.observe()
+    cube = OBS.get(obs, "object_pos").copy()
+    assert np.abs(OBS.get(obs, "ee_pos") - cube).max() < 1e-3  # tool centre at the cube's centre
+    assert np.allclose(cube[:, 2], panda.CUBE_HALF, atol=2e-3)  # the cube still rests on the table
+    assert np.all(OBS.get(obs, "joint_pos")[:, 7] < 2 * panda.CUBE_HALF + 0.002)  # fingers on its faces
+    assert not np.any(list(world.safety.evaluate(obs, world.self_collisions()).values()))
+    # A face looks along the fingers: the cube's yaw is a multiple of 90 degrees from the hand's.
+    rot = quat_to_mat(OBS.get(obs, "object_quat"))
+    assert np.all(np.abs(rot[:, 2, :]).max(axis=1) > 0.999)  # resting on a face
+    finger_axis = world._xaxis[:, world._finger_jnt[0]]
+    assert np.all(np.abs(np.einsum("ni,nij->nj", finger_axis, rot)).max(axis=1) > 0.999)
+    up = np.zeros((8, 7))
+    up[:, 2], up[:, 6] = 0.5, 1.0  # rise with the gripper closed
+    for _ in range(20):
+        obs = world.step(up).obs
+    assert np.all(OBS.get(obs, "object_pos")[:, 2] - cube[:, 2] > 0.2)
+
+
+def test_held_start_share_follows_its_probability_and_zero_keeps_the_paper_resets():
+    share = WorldConfig(held_start_prob=0.5)
+    world = PandaWorld(share, n_envs=64, seed=1, n_threads=1)
+    held = np.linalg.norm(OBS.get(world.observe(), "ee_pos") - OBS.get(world.observe(), "object_pos"), axis=1) < 1e-3
+    assert 16 <= held.sum() <= 48
+    paper = PandaWorld(WorldConfig(), n_envs=4, seed=2, n_threads=1).observe()
+    assert np.array_equal(PandaWorld(WorldConfig(held_start_prob=0.0), n_envs=4, seed=2, n_threads=1).observe(), paper)
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="held_start_prob"):
+            WorldConfig(held_start_prob=bad)

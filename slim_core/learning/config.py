@@ -67,6 +67,10 @@ class TrainConfig:
     """vMF concentration of the skill prior; 0 = uniform on the sphere"""
     skill_segment_steps: int = 100
     """skill composition: a new skill every this many steps (2 skills per 200-step episode)"""
+    held_start_prob: float = 0.0
+    """share of training episodes that start with the cube between the closed fingers (the
+    training worlds' ``WorldConfig.held_start_prob``, a grasp curriculum); evaluation always
+    starts from the ready pose"""
 
     # --- what the policy is conditioned on and what it outputs ---
     condition_dim: int = SKILL_DIM
@@ -149,6 +153,8 @@ class TrainConfig:
             raise ValueError("steps_per_selection, episode_steps and condition_dim must be >= 1")
         if self.reach_eps <= 0:
             raise ValueError("reach_eps must be positive")
+        if not 0.0 <= self.held_start_prob <= 1.0:
+            raise ValueError(f"held_start_prob must be in [0, 1], got {self.held_start_prob!r}")
         if self.lift_weight <= 0 or (self.lift_weight != 1.0 and "object_pos" not in self.skill_input):
             raise ValueError("lift_weight must be positive, and weighs the cube's height only where skill_input has object_pos")
         batch = self.n_envs * self.rollout_steps

@@ -14,7 +14,7 @@ but not bit-for-bit the same trajectories as an uninterrupted one.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -63,7 +63,8 @@ class SkillCollector:
 
     def __init__(self, config: TrainConfig, seed: int, threads: int, world_config: WorldConfig | None, rng: np.random.Generator) -> None:
         self.config = config
-        self.world = PandaWorld(world_config or WorldConfig(), n_envs=config.n_envs, seed=seed, n_threads=threads)
+        world_config = replace(world_config or WorldConfig(), held_start_prob=config.held_start_prob)
+        self.world = PandaWorld(world_config, n_envs=config.n_envs, seed=seed, n_threads=threads)
         self.schedule = SkillSchedule(config.n_envs, config.skill_segment_steps, rng, config.skill_kappa)
         self.obs = torch.from_numpy(self.world.reset(seed)).float()
         self.episode_reach = np.zeros(config.n_envs)  # running sums of the current episodes

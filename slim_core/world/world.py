@@ -24,6 +24,8 @@ from slim_core.world.osc import OscGains, cross, osc_torques, orientation_error
 from slim_core.world.rotations import quat_to_mat, random_rotations
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
+_STAGE_POS = mujoco.mjtStage.mjSTAGE_POS.value
+_IK_ITERATIONS, _IK_TOLERANCE, _IK_DAMPING = 100, 1e-4, 0.05  # held starts: m and rad, damping in m
 _REST_SPEED = 1e-3  # m/s and rad/s: a cube this slow has settled
 
 
@@ -80,6 +82,11 @@ class WorldConfig:
     """at reset, cubes dropped in a random orientation tip onto a face; the physics runs
     (arm held) until every cube is at rest or this much simulated time has passed, so
     episodes start from rest and coverage counts only what the robot did."""
+    held_start_prob: float = 0.0
+    """share of resets that start with the active cube on the table between the closed fingers
+    (the cube turned about the vertical to face them, the arm posed by inverse kinematics): a
+    training curriculum that shows the learner what a grasp does; 0 = every reset from the
+    ready pose, as the paper and every evaluation."""
 
     def __post_init__(self) -> None:
         # Each field on its own first, so the error names it (a bad control_hz would otherwise
@@ -90,6 +97,9 @@ class WorldConfig:
         for name in ("control_hz", "physics_dt", "max_delta_pos", "max_delta_rot", "cube_area_size"):
             _require_real(name, getattr(self, name), positive=True)
         _require_real("settle_max_s", self.settle_max_s)
+        _require_real("held_start_prob", self.held_start_prob)
+        if not 0.0 <= self.held_start_prob <= 1.0:
+            raise ValueError(f"held_start_prob must be in [0, 1], got {self.held_start_prob!r}")
         if not isinstance(self.terminate_on_object_off_table, bool):
             raise ValueError(f"terminate_on_object_off_table must be a bool, got {self.terminate_on_object_off_table!r}")
         if not isinstance(self.gains, OscGains) or not isinstance(self.safety, SafetyConfig):
@@ -185,9 +195,9 @@ class PandaWorld:
         self._arm_qpos = m.jnt_qposadr[self._arm_jnt]
         self._arm_dof = m.jnt_dofadr[self._arm_jnt]
         self._arm_damping = m.dof_damping[self._arm_dof].copy()
-        fingers = np.array([jid(j) for j in panda.FINGER_JOINTS])
-        self._finger_qpos = m.jnt_qposadr[fingers]
-        self._finger_dof = m.jnt_dofadr[fingers]
+        self._finger_jnt = np.array([jid(j) for j in panda.FINGER_JOINTS])
+        self._finger_qpos = m.jnt_qposadr[self._finger_jnt]
+        self._finger_dof = m.jnt_dofadr[self._finger_jnt]
         cubes = np.array([jid(f"cube{k}_joint") for k in range(self.config.n_cubes)])
         self._cube_qpos = m.jnt_qposadr[cubes]  # 7 each: pos + quat
         self._cube_dof = m.jnt_dofadr[cubes]  # 6 each: world linear, body-frame angular
@@ -251,6 +261,48 @@ class PandaWorld:
         self._ctrl[np.ix_(ids, self._finger_actuators)] = panda.FINGER_STROKE
         self._gripper_target[ids] = panda.FINGER_STROKE
         self._episode_step[ids] = 0
+        self._batch.forward(ids, stage=_STAGE_VEL)
+        self._settle(ids)
+        if self.config.held_start_prob > 0.0:  # no draw otherwise: the random streams stay the paper setup's
+            held = ids[np.array([self._rngs[i].random() < self.config.held_start_prob for i in ids], dtype=bool)]
+            if held.size:
+                self._start_holding(held)
+
+    def _start_holding(self, ids: np.ndarray) -> None:
+        """Pose the worlds ``ids`` (just reset, at rest) with the active cube between the closing fingers.
+
+        The cube turns about the vertical until a face looks along the fingers' axis (at most
+        45 degrees); damped least squares then moves the arm from the ready pose until the tool
+        centre point is at the cube's centre with the ready orientation (kinematics only); the
+        fingers start 1 mm off the faces, squeezing, with the gripper commanded closed.
+        """
+        cube_q = self._cube_qpos[self._active[ids]][:, None]
+        quat = self._qpos[ids[:, None], cube_q + np.arange(3, 7)]
+        rot = quat_to_mat(quat)
+        up = np.abs(rot[:, 2, :]).argmax(axis=1)
+        side = rot[np.arange(len(ids)), :, (up + 1) % 3]  # a horizontal face normal
+        finger_axis = self._xaxis[ids, self._finger_jnt[0]]
+        turn = np.arctan2(finger_axis[:, 1], finger_axis[:, 0]) - np.arctan2(side[:, 1], side[:, 0])
+        turn = (turn + np.pi / 4) % (np.pi / 2) - np.pi / 4
+        turned = Rotation.from_rotvec(np.outer(turn, [0.0, 0.0, 1.0])) * Rotation.from_quat(quat, scalar_first=True)
+        self._qpos[ids[:, None], cube_q + np.arange(3, 7)] = turned.as_quat(scalar_first=True)
+        target = self._qpos[ids[:, None], cube_q + np.arange(3)]
+        goal_rot = self._site_xmat[ids, self._tcp].reshape(-1, 3, 3).copy()
+        for _ in range(_IK_ITERATIONS):
+            self._batch.forward(ids, stage=_STAGE_POS)
+            pos = self._site_xpos[ids, self._tcp]
+            error = np.concatenate([target - pos, orientation_error(goal_rot, self._site_xmat[ids, self._tcp].reshape(-1, 3, 3))], axis=1)
+            if np.abs(error).max() < _IK_TOLERANCE:
+                break
+            jac = self._jacobian(self._site_xpos[:, self._tcp])[ids]
+            step = np.einsum("nji,nj->ni", jac, np.linalg.solve(jac @ jac.transpose(0, 2, 1) + _IK_DAMPING**2 * np.eye(6), error[..., None])[..., 0])
+            q = self._qpos[np.ix_(ids, self._arm_qpos)] + np.clip(step, -0.2, 0.2)
+            self._qpos[np.ix_(ids, self._arm_qpos)] = np.clip(q, panda.JOINT_LOWER, panda.JOINT_UPPER)
+        else:
+            raise RuntimeError(f"inverse kinematics did not place the tool at the cube (error {np.abs(error).max():.2g})")
+        self._qpos[np.ix_(ids, self._finger_qpos)] = panda.CUBE_HALF + 0.001
+        self._ctrl[np.ix_(ids, self._finger_actuators)] = panda.CUBE_HALF - 0.003  # a 4.5 N squeeze; step() closes on
+        self._gripper_target[ids] = 0.0
         self._batch.forward(ids, stage=_STAGE_VEL)
         self._settle(ids)
 
