@@ -326,3 +326,45 @@ def test_fingers_pushing_on_the_cube_are_predicted_with_their_servo_set_point(mo
     # promises (the bench's world, with its solver's warm start, 100.7 %: an unsafe state).
     limit = JOINT_VEL_MAX * CONFIG.safety.joint_velocity_fraction * monitor.config.speed_fraction
     assert np.all(speeds <= limit)
+
+
+# `slim bench safety`'s "noisy 0" sequence from start 6 at step 67 (policies/slim): the tool turning at
+# 1.81 rad/s, the gripper commanded open, the right finger dragged over the table and pushed in to
+# 1.66 cm while the left stands open at 4.0 cm (the opening, 5.66 cm, is all the observation says).
+FINGER_ON_TABLE = np.array([
+    0.2319468008246331, 0.8723546018950353, 0.03726413150383332, -1.610883402895781,
+    -0.9158106183008847, 2.346647899582409, 1.3836600869345648, 0.056643159873907487,
+    0.15475272710216922, 0.0385331350276649, -0.033868423705343174, -0.19928149531397818,
+    -1.5141249678494386, 0.30482760096501216, -0.18546259252533434, -0.09283919659009367,
+    0.6028694292834984, 0.03807433821963962, 0.0249275978299053, 0.16252772890259942,
+    -0.6881749321162789, -0.1625277289408589, -0.6881749323172451, 0.6745972602634063,
+    0.11315137285446697, 0.018855219480231306, 0.2790567541720728, 0.9422764492328852,
+    0.17321780401538966, 0.06510002722041096, 1.8992423786566138e-10, 8.323229083616184e-12,
+    -1.2474284280392256e-16, -1.7171252277391325e-10, 3.9182628078482054e-09, -3.469462509845117e-17,
+    0.022771396739771202, 0.05985322981191628, -0.035357260153680785, -0.7801564799173623,
+    -0.0853004900772882, 1.6331454931593068,
+])
+FINGER_ON_TABLE_COMMAND = np.array([
+    -1.0, 0.14782212394178873, -0.7819108310947217, -1.0,
+    0.46975052275396284, -0.5800489359876694, -1.0,
+])
+FINGER_ON_TABLE_FINGERS = np.array([[FINGER_STROKE, FINGER_ON_TABLE[7] - FINGER_STROKE]])
+
+
+def test_a_finger_pushed_in_by_the_table_is_predicted_with_the_opening_split_every_way(monitor):
+    monitor.observe(FINGER_ON_TABLE)
+    decision = monitor.decide(FINGER_ON_TABLE_COMMAND)
+    # The bench's world, rebuilt: the fingers as they were, the servo at the open command.
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    tool_turn = lambda action: float(np.linalg.norm(OBS.get(world.step(action[None]).obs[0], "ee_angvel")))  # noqa: E731
+    world.set_observed_state(np.arange(1), FINGER_ON_TABLE[None], np.array([FINGER_STROKE]), FINGER_ON_TABLE_FINGERS)
+    # Before, predicting with the opening split in half, the monitor kept 80 % of the command: the tool
+    # turned at 2.02 rad/s, an unsafe state (the bench's world, from its full physics state, the same).
+    old = FINGER_ON_TABLE_COMMAND.copy()
+    old[:6] *= 0.8
+    assert tool_turn(old) > CONFIG.safety.ee_angular_speed_max
+    world.set_observed_state(np.arange(1), FINGER_ON_TABLE[None], np.array([FINGER_STROKE]), FINGER_ON_TABLE_FINGERS)
+    assert decision.kind in (CLAMP, REPLACE) and decision.scale < 0.8
+    assert tool_turn(decision.action) <= CONFIG.safety.ee_angular_speed_max * monitor.config.speed_fraction
+    with pytest.raises(ValueError, match="finger_pos must be"):  # the fingers must add up to the observed opening
+        world.set_observed_state(np.arange(1), FINGER_ON_TABLE[None], finger_pos=np.array([[FINGER_STROKE, 0.0]]))

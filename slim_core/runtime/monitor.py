@@ -6,7 +6,8 @@ control step and then holds, step after step (at least ``min_brake_steps``), unt
 has braked. A command is safe when no state of that whole trajectory fires the training
 indicator I(s) (``slim_core.safety``) with tightened thresholds (``MonitorConfig``: the
 margins absorb what the observation does not carry, the solver's warm start; the finger servos'
-set point, not observed either, is predicted both ways where it matters: ``_finger_setpoints``),
+set point and how the opening splits between the fingers, not observed either, are predicted every
+way that matters: ``_finger_variants``),
 and when what a held arm still does afterwards stays clear too: its
 remaining velocity carried on for ``settle_s``, and the null-space posture term's drift
 toward the ready pose with the tool held (``PostureDrift``), checked for joint limits and
@@ -56,6 +57,9 @@ _POSE_TOLERANCE = 1e-3
 # Fingers further than this (m) from where the command sends them: their servo's set point may
 # have run on to the command's end (fingers blocked by a cube or the table, pushing).
 _FINGER_SETPOINT_TOLERANCE = 1e-3
+# An opening that one finger at an end of its stroke would leave the other this much (m) or more
+# away from half of it: the split between the fingers, which the observation lacks, is predicted too.
+_FINGER_SPLIT_TOLERANCE = 1e-3
 
 
 def hold_action(close_gripper: bool) -> np.ndarray:
@@ -222,14 +226,16 @@ class BrakingPredictor:
         return max(float(np.linalg.norm(OBS.get(obs, "ee_pos") - OBS.get(kinematic, "ee_pos"))),
                    float(min(np.linalg.norm(quat - kquat), np.linalg.norm(quat + kquat))))
 
-    def rollout(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None) -> Trajectories:
+    def rollout(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
+                finger_pos: np.ndarray | None = None) -> Trajectories:
         """obs (42,), actions (K, 7) -> what each trajectory ran into; the finger servos start from
-        ``finger_setpoint`` (K,) (m per finger), or hold the fingers where they are.
+        ``finger_setpoint`` (K,) (m per finger), or hold the fingers where they are; the fingers
+        start at ``finger_pos`` (K, 2) (m), or each at half the observed opening.
 
         A trajectory that fires a speed limit or goes non-finite is unsafe whatever else it does:
         it is not looked at further, and the rollout ends early once every one is."""
         world, cfg = self.world, self.monitor
-        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0), finger_setpoint)
+        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0), finger_setpoint, finger_pos)
         holds = np.zeros_like(actions)
         holds[:, GRIPPER] = np.where(actions[:, GRIPPER] > 0, 1.0, -1.0)
         fired = {name: np.zeros(len(actions), dtype=bool) for name in CONSTRAINTS}
@@ -359,10 +365,10 @@ class SafetyMonitor:
         self._world_config = world_config
         self._checker = SafetyChecker(world_config.safety)
         self.scales = np.linspace(1.0, 0.0, config.clamp_levels)[1:-1]  # 0.9, ..., 0.1: tried after 1.0
-        # One twin per batch size: the requested command or the clamp grid, under one finger set
-        # point or both (``_finger_setpoints``), each batch played in one rollout.
+        # One twin per batch size: the requested command or the clamp grid, under each of the 1, 2,
+        # 3 or 6 finger states (``_finger_variants``), each batch played in one rollout.
         self._predictors = {rows: BrakingPredictor(world_config, rows, config)
-                            for k in {1, len(self.scales)} - {0} for rows in (k, 2 * k)}
+                            for k in {1, len(self.scales)} - {0} for rows in {k * v for v in (1, 2, 3, 6)}}
         self._requested = self._predictors[1]
         self._self_collision = SelfCollisionChecker(self._requested.world.model)
         self._observed: _Observed | None = None
@@ -449,10 +455,12 @@ class SafetyMonitor:
 
     def _judge(self, observed: _Observed, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
         """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
-        setpoints = self._finger_setpoints(observed.obs, candidates)
-        rows = np.tile(candidates, (len(setpoints), 1))
+        variants = self._finger_variants(observed.obs, candidates)
+        rows = np.tile(candidates, (len(variants), 1))
+        setpoints = np.concatenate([setpoint for setpoint, _ in variants])
+        fingers = np.repeat(np.array([pos for _, pos in variants]), len(candidates), axis=0)
         try:
-            paths = self._predictors[len(rows)].rollout(observed.obs, rows, np.concatenate(setpoints)).worst(len(setpoints))
+            paths = self._predictors[len(rows)].rollout(observed.obs, rows, setpoints, fingers).worst(len(variants))
         except (ValueError, FloatingPointError):  # the twin refused the state: nothing is known to be safe
             everything = np.ones(len(candidates), dtype=bool)
             return everything, {name: everything for name in (*CONSTRAINTS, "braking")}
@@ -466,14 +474,31 @@ class SafetyMonitor:
         return np.logical_or.reduce(list(fired.values())), fired
 
     @staticmethod
-    def _finger_setpoints(obs: np.ndarray, candidates: np.ndarray) -> list[np.ndarray]:
-        """The finger servos' set points (each (K,), m per finger) to predict (K, 7) candidates from: the
-        observation does not carry it. Held where the fingers are, and, where they are away from where
-        the command sends them, also at the command's end: the set point runs there at the finger speed
-        whether the fingers follow or are blocked (then they push on the cube, and the arm moves otherwise)."""
+    def _finger_variants(obs: np.ndarray, candidates: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The finger states to predict (K, 7) candidates from, each a servo set point (K,) (m per finger)
+        and the two fingers' positions (2,) (m): the observation carries neither, only the opening.
+
+        Set point: held where the fingers are, and, where they are away from where the command sends
+        them, also at the command's end: the set point runs there at the finger speed whether the
+        fingers follow or are blocked (then they push on the cube, and the arm moves otherwise).
+        Positions: half the opening each, and, where the opening can split otherwise by more than the
+        tolerance, also either finger at an end of its stroke (open; closed for an opening under one
+        stroke) and the other where the rest of the opening puts it (blocked by the table or the cube).
+        A blocked finger's servo pushes on the hand and its contact moves the tool: in ``slim bench
+        safety`` (start 6, noisy sequence 0, step 67) the right finger, dragged over the table, was
+        pushed in to 1.7 cm with the left open at 4.0 cm; the twin with the opening split in half
+        predicted 1.53 rad/s (1.76 with the set point at the command's end) for a tool that turned at
+        2.02 rad/s, past I(s)'s 2.0, and with the split as it was, the world's step to 5e-4 rad/s.
+        Every combination is played, and a candidate is judged by the worst."""
         commanded = np.where(candidates[:, GRIPPER] > 0, 0.0, panda.FINGER_STROKE)
-        held = np.full(len(candidates), OBS.get(obs, "joint_pos")[7] / 2)
-        return [held, commanded] if np.any(np.abs(commanded - held) > _FINGER_SETPOINT_TOLERANCE) else [held]
+        opening = OBS.get(obs, "joint_pos")[7]
+        held = np.full(len(candidates), opening / 2)
+        setpoints = [held, commanded] if np.any(np.abs(commanded - held) > _FINGER_SETPOINT_TOLERANCE) else [held]
+        end = min(panda.FINGER_STROKE, max(opening, 0.0))
+        splits = [np.array([opening / 2] * 2)]
+        if end - opening / 2 > _FINGER_SPLIT_TOLERANCE:
+            splits += [np.array([end, opening - end]), np.array([opening - end, end])]
+        return [(setpoint, split) for setpoint in setpoints for split in splits]
 
     @staticmethod
     def _hold(close_gripper: bool, current: dict[str, bool], fired: tuple[str, ...], reason: str = "") -> Decision:

@@ -430,13 +430,18 @@ class PandaWorld:
             self._qvel[np.ix_(ids, vadr + np.arange(6))] = 0.0
         self._batch.forward(ids, stage=_STAGE_VEL)
 
-    def set_observed_state(self, ids: np.ndarray, obs: np.ndarray, finger_setpoint: np.ndarray | None = None) -> None:
+    def set_observed_state(self, ids: np.ndarray, obs: np.ndarray, finger_setpoint: np.ndarray | None = None,
+                           finger_pos: np.ndarray | None = None) -> None:
         """Place the worlds ``ids`` in the state that (len(ids), 42) observations describe.
 
-        Arm joints and velocities as observed, each finger at half the opening, the active
-        cube at its observed pose and velocity; the finger servos hold the fingers where they
-        are, or aim at ``finger_setpoint`` (len(ids),) per finger (m), which the observation does
-        not carry. For models of the robot that start from what a sensor reports (the safety
+        Arm joints and velocities as observed, the active cube at its observed pose and
+        velocity. The observation carries the gripper's opening, not how it splits between the
+        fingers: each finger at half of it, or at ``finger_pos`` (len(ids), 2) (m; a finger
+        blocked by the table or a cube, the other at the end of its stroke), whose rows must sum
+        to the opening; the opening rate goes to the fingers off the ends of their stroke (a
+        finger there is stopped). The finger servos hold the fingers where they are, or aim at
+        ``finger_setpoint`` (len(ids),) per finger (m), which the observation does not carry
+        either. For models of the robot that start from what a sensor reports (the safety
         monitor's twin); cubes other than the active one keep their poses.
         """
         ids = np.asarray(ids, dtype=np.int64)
@@ -447,10 +452,21 @@ class PandaWorld:
         if setpoint is not None and (setpoint.shape != (len(ids),) or not np.all(np.isfinite(setpoint))):
             raise ValueError(f"finger_setpoint must be {len(ids)} finite values, got shape {setpoint.shape}")
         joint_pos, joint_vel = OBS.get(obs, "joint_pos"), OBS.get(obs, "joint_vel")
+        if finger_pos is None:
+            fingers = np.repeat(joint_pos[:, 7:] / 2, 2, axis=1)
+            rate = np.repeat(joint_vel[:, 7:] / 2, 2, axis=1)
+        else:
+            fingers = np.asarray(finger_pos, dtype=np.float64)
+            if fingers.shape != (len(ids), 2) or not np.all(np.isfinite(fingers)) or np.any(
+                    np.abs(fingers.sum(axis=1) - joint_pos[:, 7]) > 1e-9):
+                raise ValueError(f"finger_pos must be ({len(ids)}, 2) finite positions summing to the observed opening")
+            free = (fingers > 1e-6) & (fingers < panda.FINGER_STROKE - 1e-6)
+            free[~free.any(axis=1)] = True  # both at an end: the (then tiny) observed rate split in half
+            rate = joint_vel[:, 7:] * free / free.sum(axis=1, keepdims=True)
         self._qpos[np.ix_(ids, self._arm_qpos)] = joint_pos[:, :7]
         self._qvel[np.ix_(ids, self._arm_dof)] = joint_vel[:, :7]
-        self._qpos[np.ix_(ids, self._finger_qpos)] = joint_pos[:, 7:] / 2
-        self._qvel[np.ix_(ids, self._finger_dof)] = joint_vel[:, 7:] / 2
+        self._qpos[np.ix_(ids, self._finger_qpos)] = fingers
+        self._qvel[np.ix_(ids, self._finger_dof)] = rate
         self._ctrl[np.ix_(ids, self._finger_actuators)] = joint_pos[:, 7:] / 2 if setpoint is None else setpoint[:, None]
         cube_q, cube_v = self._cube_qpos[self._active[ids]], self._cube_dof[self._active[ids]]
         quat = OBS.get(obs, "object_quat") / np.linalg.norm(OBS.get(obs, "object_quat"), axis=-1, keepdims=True)
