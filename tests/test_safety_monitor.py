@@ -67,7 +67,7 @@ def test_held_adversarial_commands_never_enter_an_unsafe_state(monitor):
 
 @pytest.fixture(params=["slim", "slim_pose", "slim_start_line"])
 def shipped_policy(request) -> SkillPolicy:
-    """The shipped policy (policies/slim, the same file as policies/slim_pose) and the one it replaced."""
+    """The shipped policy (policies/slim, the same file as policies/slim_held) and the two it replaced."""
     return SkillPolicy.load(default_policy_path().parents[1] / request.param / "policy.pt")
 
 
