@@ -294,14 +294,14 @@ class PandaWorld:
             error = np.concatenate([target - pos, orientation_error(goal_rot, self._site_xmat[ids, self._tcp].reshape(-1, 3, 3))], axis=1)
             if np.abs(error).max() < _IK_TOLERANCE:
                 break
-            jac = self._jacobian(self._site_xpos[:, self._tcp])[ids]
+            jac = self._jacobian(pos, ids)
             step = np.einsum("nji,nj->ni", jac, np.linalg.solve(jac @ jac.transpose(0, 2, 1) + _IK_DAMPING**2 * np.eye(6), error[..., None])[..., 0])
             q = self._qpos[np.ix_(ids, self._arm_qpos)] + np.clip(step, -0.2, 0.2)
             self._qpos[np.ix_(ids, self._arm_qpos)] = np.clip(q, panda.JOINT_LOWER, panda.JOINT_UPPER)
         else:
             raise RuntimeError(f"inverse kinematics did not place the tool at the cube (error {np.abs(error).max():.2g})")
         self._qpos[np.ix_(ids, self._finger_qpos)] = panda.CUBE_HALF + 0.001
-        self._ctrl[np.ix_(ids, self._finger_actuators)] = panda.CUBE_HALF - 0.003  # a 4.5 N squeeze; step() closes on
+        self._ctrl[np.ix_(ids, self._finger_actuators)] = panda.CUBE_HALF - 0.003  # a 4.5 N squeeze; step() ramps it on to closed
         self._gripper_target[ids] = 0.0
         self._batch.forward(ids, stage=_STAGE_VEL)
         self._settle(ids)
@@ -524,14 +524,15 @@ class PandaWorld:
     def _tcp_pose(self) -> tuple[np.ndarray, np.ndarray]:
         return self._site_xpos[:, self._tcp].copy(), self._site_xmat[:, self._tcp].reshape(-1, 3, 3).copy()
 
-    def _jacobian(self, point: np.ndarray) -> np.ndarray:
-        """(N, 6, 7) geometric Jacobian of ``point`` on the hand w.r.t. the arm joints.
+    def _jacobian(self, point: np.ndarray, ids: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """(N, 6, 7) geometric Jacobian of ``point`` (one per world ``ids``, default all) on the hand
+        w.r.t. the arm joints.
 
         For a hinge with world axis w through anchor p: linear column w x (point - p),
         angular column w.
         """
-        axis = self._xaxis[:, self._arm_jnt]
-        anchor = self._xanchor[:, self._arm_jnt]
+        axis = self._xaxis[ids][:, self._arm_jnt]
+        anchor = self._xanchor[ids][:, self._arm_jnt]
         linear = cross(axis, point[:, None, :] - anchor)
         return np.concatenate([linear, axis], axis=2).transpose(0, 2, 1)
 
