@@ -145,7 +145,7 @@ def test_a_short_hrl_run_improves_its_return_on_an_easy_goal_set(tmp_path):
     # One goal, on the table's +y edge, out of reach of one push (no success bonus: the return is the
     # dense progress alone); one decision of 50 steps per episode, so the task is a contextual bandit.
     easy = PositionGoals(center=(0.5, 0.25), size=0.0, max_lift=0.0, table_fraction=1.0)
-    config = downstream_config("position", default_policy_path(), n_envs=8, rollout_steps=8, minibatches=2, epochs=5,
+    config = downstream_config("position", default_policy_path(), n_envs=32, rollout_steps=8, minibatches=2, epochs=5,
                                episode_steps=50, steps_per_selection=50, learning_rate=3e-3)
     trainer = Trainer(config, tmp_path / "hrl", seed=0, threads=1, collector=GoalCollector)
     task = trainer.collector.task

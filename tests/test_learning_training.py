@@ -15,6 +15,7 @@ from slim_core.cli import main
 from slim_core.layout import OBS
 from slim_core.learning.checkpoint import load_checkpoint
 from slim_core.learning.config import CriticSpec, TrainConfig, get_config
+from slim_core.learning.networks import Actor
 from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.runner import Budget, Trainer
 from slim_core.learning.skills import sample_skills
@@ -73,8 +74,9 @@ def _assert_same_state(a: dict, b: dict, skip: tuple[str, ...] = ()) -> None:
             assert fa[key] == fb[key], key
 
 
-def test_checkpoint_round_trips_exactly_and_resume_continues_the_run(tmp_path):
-    config = get_config("slim", **TINY)
+@pytest.mark.parametrize("overlap", [False, True], ids=["sequential", "overlap_update"])
+def test_checkpoint_round_trips_exactly_and_resume_continues_the_run(tmp_path, overlap):
+    config = get_config("slim", **TINY, overlap_update=overlap)
     trainer = Trainer(config, tmp_path, seed=3, threads=1, world_config=SHORT_EPISODES)
     trainer.train(Budget(env_steps=2 * 64), progress=False)
     saved = load_checkpoint(tmp_path)  # weights_only=True
@@ -100,6 +102,48 @@ def test_checkpoint_round_trips_exactly_and_resume_continues_the_run(tmp_path):
         rows = list(csv.DictReader(f))
     assert [int(r["env_steps"]) for r in rows] == [64, 128, 256]  # iteration 3 ran outside train()
     assert (tmp_path / "tb").is_dir()
+
+
+def test_overlapped_update_learns_from_the_policy_one_iteration_back_reproducibly(tmp_path):
+    # Each trainer seeds torch's global stream when it is built, so each runs before the next is built.
+    first_seq = Trainer(get_config("slim", **TINY), tmp_path / "seq", seed=5, threads=1, world_config=SHORT_EPISODES).train_iteration()
+    overlap = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path / "ovl", seed=5, threads=1, world_config=SHORT_EPISODES)
+    initial = overlap.algorithm.acting_snapshot()
+    # Iteration 1 collects first, then updates: the same rollout and update as the sequential trainer.
+    first_ovl = overlap.train_iteration()
+    for key in first_seq:
+        if not key.startswith("perf/"):
+            assert first_seq[key] == first_ovl[key] or (np.isnan(first_seq[key]) and np.isnan(first_ovl[key])), key
+    # ... while the next rollout was collected by the policy before that update.
+    pending, _ = overlap._pending
+    with torch.no_grad():
+        arm, gripper = initial.actor.distribution(initial.obs_norm(pending.obs), pending.skills)
+        learnt = overlap.algorithm.actor.distribution(overlap.algorithm.obs_norm(pending.obs), pending.skills)
+        assert torch.allclose(Actor.log_prob(arm, gripper, pending.arm_actions, pending.gripper_actions), pending.log_probs, atol=1e-5)
+        assert not torch.allclose(Actor.log_prob(*learnt, pending.arm_actions, pending.gripper_actions), pending.log_probs, atol=1e-5)
+
+    # Two runs of one seed give bitwise the same learner, whatever the threads' timing.
+    overlap.train_iteration()
+    again = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path / "again", seed=5, threads=1, world_config=SHORT_EPISODES)
+    again.train_iteration(), again.train_iteration()
+    _assert_same_state(overlap.algorithm.state_dict(), again.algorithm.state_dict())
+    # Acting draws from the learner's own generator, never from the global stream the update's
+    # minibatches use: the two threads share no random state.
+    global_state = torch.get_rng_state()
+    again.algorithm.act(torch.zeros(3, OBS.dim), torch.zeros(3, 6))
+    assert torch.equal(torch.get_rng_state(), global_state)
+
+
+def test_an_error_in_the_overlapped_update_reaches_the_training_loop(tmp_path, monkeypatch):
+    trainer = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path, seed=0, threads=1, world_config=SHORT_EPISODES)
+
+    def broken_update(rollout):
+        raise FloatingPointError("NaN in the critic loss")
+
+    monkeypatch.setattr(trainer.algorithm, "update", broken_update)
+    with pytest.raises(FloatingPointError, match="NaN in the critic loss"):
+        trainer.train_iteration()
+    assert trainer.iteration == 0 and trainer.env_steps == 0
 
 
 def test_resume_refuses_another_configuration(tmp_path):

@@ -33,6 +33,11 @@ def record(variant: str, seed: int, coverage: list[float], safety: list[float], 
     return {"variant": variant, "seed": seed, "env_steps": env_steps, "evaluation": evaluation}
 
 
+def test_trials_train_sequentially_on_their_one_cpu_unless_told_otherwise():
+    assert not SweepSpec(("slim", "lsd"), (0,), 512).config("lsd").overlap_update
+    assert SweepSpec(("slim",), (0,), 512, overrides=("overlap_update=true",)).config("slim").overlap_update
+
+
 def test_variant_stats_pool_every_training_and_evaluation_seed():
     spec = SweepSpec(("slim",), (0, 1), 512, eval_seeds=(100, 101))
     stats = variant_stats(spec, {Trial("slim", 0): record("slim", 0, [10, 12], [1.0, 0.9]),

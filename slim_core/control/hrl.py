@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from slim_core.layout import OBS, SKILL_DIM
-from slim_core.learning.algorithm import MultiCriticPPO
+from slim_core.learning.algorithm import ActingPolicy
 from slim_core.learning.checkpoint import load_checkpoint
 from slim_core.learning.config import CriticSpec, TrainConfig
 from slim_core.learning.networks import Actor, RunningNorm
@@ -176,12 +176,12 @@ class GoalCollector:
         self.task = GoalTask(config, seed, threads, world_config)
         self.world = self.task.world
 
-    def collect(self, algorithm: MultiCriticPPO, rollout: Rollout) -> dict[str, float]:
+    def collect(self, policy: ActingPolicy, rollout: Rollout) -> dict[str, float]:
         reached, finished, unsafe_states, states, final_distance = 0, 0, 0, 0, []
         for t in range(rollout.steps):
             obs = torch.from_numpy(self.task.obs).float()
             condition = torch.from_numpy(self.task.condition()).float()
-            action, arm, close, log_prob = algorithm.act(obs, condition)
+            action, arm, close, log_prob = policy.act(obs, condition)
             step = self.task.step(action.double().numpy())
             rollout.insert(
                 t,

@@ -12,6 +12,7 @@ One iteration, in the paper's order (``update``):
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 
 import torch
@@ -45,6 +46,29 @@ def explained_variance(prediction: torch.Tensor, target: torch.Tensor) -> float:
     return float("nan") if var == 0 else float(1.0 - (target - prediction).var() / var)
 
 
+class ActingPolicy:
+    """pi(a | s, c) as collection samples it: the actor on normalized observations, drawing from its
+    own generator. The update draws its minibatches from torch's global one, so a collection thread
+    and an update thread running side by side (``TrainConfig.overlap_update``) never share a random
+    stream and a run stays reproducible."""
+
+    def __init__(self, actor: Actor, obs_norm: RunningNorm, generator: torch.Generator) -> None:
+        self.actor = actor
+        self.obs_norm = obs_norm
+        self.generator = generator
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sample a ~ pi(.|s, c). Returns (world action (N, 7), arm sample (N, 6), close (N,), log prob (N,));
+        without a gripper action the "world action" is the raw 6-D sample (HRL: normalized into z by the task)."""
+        arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs), z)
+        arm = torch.normal(arm_dist.loc, arm_dist.scale, generator=self.generator)
+        if gripper_dist is None:
+            return arm, arm, torch.zeros(arm.shape[:-1]), Actor.log_prob(arm_dist, None, arm, None)
+        close = torch.bernoulli(gripper_dist.probs, generator=self.generator)
+        return Actor.to_world(arm, close), arm, close, Actor.log_prob(arm_dist, gripper_dist, arm, close)
+
+
 class MultiCriticPPO:
     """The learner: policy, one critic per configured reward, phi / discriminator, optimizers."""
 
@@ -68,19 +92,20 @@ class MultiCriticPPO:
         skill_model = self.phi if self.phi is not None else self.discriminator
         self.skill_optimizer = torch.optim.Adam(skill_model.parameters(), lr=config.phi_lr, fused=True) if skill_model is not None else None
         self.lagrange_multiplier = torch.tensor(0.0)  # SASD only
+        # Seeded from the global stream, which the trainer seeds: the same seed, the same samples.
+        sampling = torch.Generator().manual_seed(int(torch.randint(0, 2**62, ())))
+        self.acting = ActingPolicy(self.actor, self.obs_norm, sampling)  # the live networks
 
     # --- acting -----------------------------------------------------------------------------------
 
-    @torch.no_grad()
     def act(self, obs: torch.Tensor, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample a ~ pi(.|s, c). Returns (world action (N, 7), arm sample (N, 6), close (N,), log prob (N,));
-        without a gripper action the "world action" is the raw 6-D sample (HRL: normalized into z by the task)."""
-        arm_dist, gripper_dist = self.actor.distribution(self.obs_norm(obs), z)
-        arm = arm_dist.sample()
-        if gripper_dist is None:
-            return arm, arm, torch.zeros(arm.shape[:-1]), Actor.log_prob(arm_dist, None, arm, None)
-        close = gripper_dist.sample()
-        return Actor.to_world(arm, close), arm, close, Actor.log_prob(arm_dist, gripper_dist, arm, close)
+        """``ActingPolicy.act`` with the current networks."""
+        return self.acting.act(obs, z)
+
+    def acting_snapshot(self) -> ActingPolicy:
+        """The current policy, frozen: a copy of actor and normalizer that a collection thread can act
+        with while ``update`` changes the originals (same sampling generator)."""
+        return ActingPolicy(copy.deepcopy(self.actor), copy.deepcopy(self.obs_norm), self.acting.generator)
 
     # --- one iteration ----------------------------------------------------------------------------
 
@@ -254,6 +279,7 @@ class MultiCriticPPO:
             "modules": {name: m.state_dict() for name, m in self.modules().items()},
             "optimizers": {name: o.state_dict() for name, o in self.optimizers().items()},
             "lagrange_multiplier": self.lagrange_multiplier.clone(),
+            "sampling_rng": self.acting.generator.get_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -262,3 +288,5 @@ class MultiCriticPPO:
         for name, optimizer in self.optimizers().items():
             optimizer.load_state_dict(state["optimizers"][name])
         self.lagrange_multiplier = state["lagrange_multiplier"].clone()
+        if "sampling_rng" in state:  # checkpoints before 2026-12-18 sampled from the global stream
+            self.acting.generator.set_state(state["sampling_rng"])

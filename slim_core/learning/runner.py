@@ -1,9 +1,12 @@
 """The training loop: collect, update, log, checkpoint; with a progress bar and resume.
 
 Threads: the world steps its envs on MuJoCo's C thread pool (``threads`` threads, GIL released)
-and torch runs the networks; the two alternate. Acting on 64 observations runs on ONE torch
-thread: measured on 2 cores, a second torch thread competing with MuJoCo's pool made one
-64 x 256 x 256 forward pass 30x slower (26 ms vs 0.8 ms). The update uses ``threads`` torch threads.
+and torch runs the networks. Sequentially (the default) the two alternate: acting on 64
+observations runs on ONE torch thread (measured on 2 cores, a second torch thread competing with
+MuJoCo's pool made one 64 x 256 x 256 forward pass 30x slower: 26 ms vs 0.8 ms), the update on
+``threads``. With ``TrainConfig.overlap_update`` the update of rollout k runs on a second Python
+thread while rollout k+1 is collected by a frozen copy of the policy before that update; every
+torch op then runs on ``threads`` threads, so each side keeps one core at ``threads=1``.
 
 Resume: a checkpoint holds the learner (networks, normalizers, optimizers), the skill schedule,
 counters and every random state. The MuJoCo states of the envs are not stored: a resumed run
@@ -13,6 +16,7 @@ but not bit-for-bit the same trajectories as an uninterrupted one.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -21,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from slim_core.learning.algorithm import MultiCriticPPO
+from slim_core.learning.algorithm import ActingPolicy, MultiCriticPPO
 from slim_core.learning.checkpoint import load_checkpoint, save_checkpoint
 from slim_core.learning.config import TrainConfig
 from slim_core.learning.logger import RunLogger
@@ -69,11 +73,11 @@ class SkillCollector:
         self.obs = torch.from_numpy(self.world.reset(seed)).float()
         self.episode_reach = np.zeros(config.n_envs)  # running sums of the current episodes
 
-    def collect(self, algorithm: MultiCriticPPO, rollout: Rollout) -> dict[str, float]:
+    def collect(self, policy: ActingPolicy, rollout: Rollout) -> dict[str, float]:
         finished_reach: list[np.ndarray] = []
         for t in range(rollout.steps):
             z = torch.from_numpy(self.schedule.skills).float()
-            action, arm, close, log_prob = algorithm.act(self.obs, z)
+            action, arm, close, log_prob = policy.act(self.obs, z)
             result = self.world.step(action.double().numpy())
             done = result.terminated | result.truncated
             self.schedule.advance(done)
@@ -119,6 +123,30 @@ class SkillCollector:
         self.episode_reach[:] = 0.0
 
 
+class _UpdateThread(threading.Thread):
+    """``algorithm.update(rollout)`` on its own thread; ``result`` re-raises what it raised."""
+
+    def __init__(self, algorithm: MultiCriticPPO, rollout: Rollout) -> None:
+        super().__init__(name="slim-update", daemon=True)
+        self.algorithm, self.rollout = algorithm, rollout
+        self.seconds = 0.0
+        self._stats: dict[str, float] | None = None
+        self._error: BaseException | None = None
+
+    def run(self) -> None:
+        start = time.perf_counter()
+        try:
+            self._stats = self.algorithm.update(self.rollout)
+        except BaseException as error:  # handed to the training thread by result()
+            self._error = error
+        self.seconds = time.perf_counter() - start
+
+    def result(self) -> dict[str, float]:
+        if self._error is not None:
+            raise self._error
+        return self._stats
+
+
 class Trainer:
     def __init__(
         self,
@@ -140,6 +168,10 @@ class Trainer:
         self.rng = np.random.default_rng(seed)
         self.collector = collector(config, seed, threads, world_config, self.rng)
         self.rollout = Rollout.empty(config.rollout_steps, config.n_envs, config.condition_dim)
+        # overlap_update: a second buffer, and the rollout collected but not yet learnt from with its
+        # collection scalars (lost at the session's end: a resume restarts the episodes anyway).
+        self._spare_rollout = Rollout.empty(config.rollout_steps, config.n_envs, config.condition_dim) if config.overlap_update else None
+        self._pending: tuple[Rollout, dict[str, float]] | None = None
         self.iteration = 0
         self.env_steps = 0
         self.wall_seconds = 0.0  # training time summed over every session of this run
@@ -154,14 +186,13 @@ class Trainer:
     def collect(self) -> dict[str, float]:
         """Fill the rollout with T steps of every env (acting on one torch thread: see the module docstring)."""
         torch.set_num_threads(1)
-        return self.collector.collect(self.algorithm, self.rollout)
+        return self.collector.collect(self.algorithm.acting, self.rollout)
 
     def train_iteration(self) -> dict[str, float]:
+        """Collect and update once: one after the other, or (``overlap_update``) this iteration's
+        update beside the next iteration's collection. Counts the env steps learnt from."""
         start = time.perf_counter()
-        stats = self.collect()
-        collected = time.perf_counter()
-        torch.set_num_threads(self.threads)
-        stats |= self.algorithm.update(self.rollout)
+        stats, collect_s, update_s = self._overlapped_iteration() if self.config.overlap_update else self._sequential_iteration()
         done = time.perf_counter()
         batch = self.collector.env_steps(self.rollout)
         self.iteration += 1
@@ -169,12 +200,40 @@ class Trainer:
         self.wall_seconds += done - start
         stats |= {
             "perf/steps_per_s": batch / (done - start),
-            "perf/collect_s": collected - start,
-            "perf/update_s": done - collected,
+            "perf/collect_s": collect_s,
+            "perf/update_s": update_s,
             "perf/wall_minutes": self.wall_seconds / 60.0,
             "charts/iteration": float(self.iteration),
         }
         return stats
+
+    def _sequential_iteration(self) -> tuple[dict[str, float], float, float]:
+        start = time.perf_counter()
+        stats = self.collect()
+        collected = time.perf_counter()
+        torch.set_num_threads(self.threads)
+        stats |= self.algorithm.update(self.rollout)
+        return stats, collected - start, time.perf_counter() - collected
+
+    def _overlapped_iteration(self) -> tuple[dict[str, float], float, float]:
+        """Update on the pending rollout (collected one iteration ago) while the next one is
+        collected by the policy as it was before this update. The first iteration of a session
+        collects its rollout first."""
+        torch.set_num_threads(self.threads)  # process-wide: set once, before the update thread starts
+        if self._pending is None:
+            self._pending = (self.rollout, self.collector.collect(self.algorithm.acting, self.rollout))
+        rollout, stats = self._pending
+        spare = self._spare_rollout
+        update = _UpdateThread(self.algorithm, rollout)
+        update.start()
+        try:
+            start = time.perf_counter()
+            next_stats = self.collector.collect(self.algorithm.acting_snapshot(), spare)
+            collect_s = time.perf_counter() - start
+        finally:
+            update.join()
+        self._pending, self._spare_rollout, self.rollout = (spare, next_stats), rollout, spare
+        return stats | update.result(), collect_s, update.seconds
 
     # --- the loop ---------------------------------------------------------------------------------
 
@@ -261,6 +320,7 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         # Episodes restart (see the module docstring), reseeded so a resume is reproducible.
         self.collector.load_state_dict(state, restart_seed=self.seed * 1_000_003 + self.iteration)
+        self._pending = None
 
     @classmethod
     def resume(

@@ -83,7 +83,9 @@ class SweepSpec:
                 raise ValueError(f"{variant}: {(str(error).splitlines() or ['bad configuration'])[0]}") from None
 
     def config(self, variant: str) -> TrainConfig:
-        return get_config(variant, **parse_overrides(list(self.overrides)))
+        """The variant with the overrides. Trials run side by side on one CPU each, so they train
+        sequentially (``overlap_update`` off) unless the overrides turn it on."""
+        return get_config(variant, **{"overlap_update": False, **parse_overrides(list(self.overrides))})
 
     def trials(self) -> list[Trial]:
         return [Trial(v, s) for v in self.variants for s in self.seeds]
