@@ -13,13 +13,14 @@ from slim_core.cli import main
 TINY = ["--rounds", "1", "--set", "n_envs=4", "--set", "rollout_steps=8", "--set", "minibatches=2", "--set", "phi_minibatches=2"]
 
 
-@pytest.mark.parametrize("mode", [[], ["--overlap"]], ids=["sequential", "overlap"])
+@pytest.mark.parametrize("mode", [["--sequential"], []], ids=["sequential", "overlap"])
 def test_bench_train_reports_training_against_inference_only_stepping(capsys, mode):
     assert main(["bench", "train", "--json", *TINY, *mode]) == 0
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert result["batch"] == 32 and result["overlap_update"] == bool(mode)
+    overlap = not mode
+    assert result["batch"] == 32 and result["overlap_update"] == overlap
     assert result["train_env_steps_per_s"] > 0 and result["ratio"] == pytest.approx(result["train_env_steps_per_s"] / result["env_only_steps_per_s"])
-    if mode:  # the world keeps one thread; stepping on every core is the honest baseline too
+    if overlap:  # the world keeps one thread; stepping on every core is the honest baseline too
         assert result["threads"] == 1
         if (os.cpu_count() or 1) > 1:
             assert result["ratio_all_cores"] == pytest.approx(result["train_env_steps_per_s"] / result["env_only_all_cores_steps_per_s"])

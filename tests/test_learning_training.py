@@ -106,7 +106,7 @@ def test_checkpoint_round_trips_exactly_and_resume_continues_the_run(tmp_path, o
 
 def test_overlapped_update_learns_from_the_policy_one_iteration_back_reproducibly(tmp_path):
     # Each trainer seeds torch's global stream when it is built, so each runs before the next is built.
-    first_seq = Trainer(get_config("slim", **TINY), tmp_path / "seq", seed=5, threads=1, world_config=SHORT_EPISODES).train_iteration()
+    first_seq = Trainer(get_config("slim", **TINY, overlap_update=False), tmp_path / "seq", seed=5, threads=1, world_config=SHORT_EPISODES).train_iteration()
     overlap = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path / "ovl", seed=5, threads=1, world_config=SHORT_EPISODES)
     initial = overlap.algorithm.acting_snapshot()
     # Iteration 1 collects first, then updates: the same rollout and update as the sequential trainer.

@@ -1,13 +1,14 @@
 """``slim bench train``: end-to-end training speed of the ``slim`` config against the same
 world and batch under the same policy's inference only.
 
-Train rounds: full iterations (collection with storage, phi update, three critics' GAE, PPO);
-with ``--overlap`` each iteration's update runs beside the next one's collection
-(``TrainConfig.overlap_update``). Env-only rounds: the same world and batch size stepped by the
+Train rounds: full iterations (collection with storage, phi update, three critics' GAE, PPO),
+as ``slim train`` runs them: each iteration's update beside the next one's collection
+(``TrainConfig.overlap_update``), or with ``--sequential`` one after the other. Env-only rounds: the same world and batch size stepped by the
 same learner's ``act`` (the policy's inference), nothing stored or learnt. Rounds alternate, medians
-are reported, and ``ratio`` = train / env-only. Overlap keeps the world on ``--threads`` threads
-and puts the update on the other core, so its env-only baseline is also timed on every core
-(``ratio_all_cores``: training against the fastest stepping this machine does).
+are reported, and ``ratio`` = train / env-only. Overlapped training keeps the world on
+``--threads`` threads (default 1) and puts the update on another core, so its env-only baseline
+is also timed on every core (``ratio_all_cores``: training against the fastest stepping this
+machine does).
 """
 
 from __future__ import annotations
@@ -28,22 +29,22 @@ def register(bench: argparse._SubParsersAction) -> None:
     add_common(parser)
     parser.add_argument("--config", default="slim", help="named configuration (default slim)")
     parser.add_argument("--rounds", type=int, default=5, help="timed rounds of each kind (default 5)")
-    parser.add_argument("--threads", type=int, default=0, help="torch and MuJoCo threads (default: all cores; with --overlap: 1)")
-    parser.add_argument("--overlap", action="store_true", help="update beside the next collection (TrainConfig.overlap_update)")
+    parser.add_argument("--threads", type=int, default=0, help="torch and MuJoCo threads (default 1; with --sequential: all cores)")
+    parser.add_argument("--sequential", action="store_true", help="collect, then update (overlap_update=false)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE", help="override a TrainConfig field, as slim train --set")
     parser.set_defaults(run=_run_command)
 
 
 def _run_command(args: argparse.Namespace) -> int:
     try:
-        result = run(args.config, args.rounds, args.threads, args.overlap, args.overrides)
+        result = run(args.config, args.rounds, args.threads, not args.sequential, args.overrides)
     except ValueError as error:  # bad --config, --set, --rounds: one line, no traceback
         print(f"slim bench train: {error}", file=sys.stderr)
         return 2
     return report(result, args.json)
 
 
-def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: bool = False, overrides: list[str] = ()) -> dict:
+def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: bool = True, overrides: list[str] = ()) -> dict:
     import tempfile
 
     import torch  # here, not at the top: `slim --help` must not pay for torch
@@ -80,7 +81,7 @@ def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: b
                 obs = torch.from_numpy(world.step(action.double().numpy()).obs).float()
             return batch / (time.perf_counter() - start)
 
-        train_round()  # warm-up (with --overlap: the first collection, then one overlapped iteration)
+        train_round()  # warm-up (overlapped: the first collection, then one overlapped iteration)
         for world in worlds.values():
             env_only_round(world)
         train_rates, collect, update = [], [], []

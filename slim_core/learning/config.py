@@ -67,11 +67,11 @@ class TrainConfig:
     """vMF concentration of the skill prior; 0 = uniform on the sphere"""
     skill_segment_steps: int = 100
     """skill composition: a new skill every this many steps (2 skills per 200-step episode)"""
-    overlap_update: bool = False
+    overlap_update: bool = True
     """update on the last rollout while the next one is collected, on a second thread: the next
     rollout is then collected by the policy before that update (one iteration of policy lag; PPO's
     ratio is taken against the policy that collected, as always). Fills the core that sequential
-    collection and update leave idle at ``--threads 1``"""
+    collection and update leave idle at ``--threads 1``; False: collect, then update"""
     held_start_prob: float = 0.0
     """share of training episodes that start with the cube between the closed fingers (the
     training worlds' ``WorldConfig.held_start_prob``, a grasp curriculum); evaluation always

@@ -1,10 +1,10 @@
 """The training loop: collect, update, log, checkpoint; with a progress bar and resume.
 
 Threads: the world steps its envs on MuJoCo's C thread pool (``threads`` threads, GIL released)
-and torch runs the networks. Sequentially (the default) the two alternate: acting on 64
+and torch runs the networks. Sequentially (``overlap_update=False``) the two alternate: acting on 64
 observations runs on ONE torch thread (measured on 2 cores, a second torch thread competing with
 MuJoCo's pool made one 64 x 256 x 256 forward pass 30x slower: 26 ms vs 0.8 ms), the update on
-``threads``. With ``TrainConfig.overlap_update`` the update of rollout k runs on a second Python
+``threads``. With ``TrainConfig.overlap_update`` (the default) the update of rollout k runs on a second Python
 thread while rollout k+1 is collected by a frozen copy of the policy before that update; every
 torch op then runs on ``threads`` threads, so each side keeps one core at ``threads=1``.
 
