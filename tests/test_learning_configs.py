@@ -4,12 +4,14 @@ and that each one trains for a few iterations on the real world."""
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import pytest
 import torch
 
 from slim_core.learning.config import CONFIGS, CriticSpec, TrainConfig, get_config
+from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.learning.runner import Trainer
 from slim_core.world import WorldConfig
 
@@ -47,6 +49,11 @@ def test_variants_differ_from_slim_only_in_the_multi_critic_scheme():
 def test_config_round_trips_through_json_and_rejects_bad_values():
     for name in CONFIGS:
         assert TrainConfig.from_json(get_config(name).to_json()) == get_config(name)
+    # A configuration written before overlap_update existed was trained sequentially, and resumes so.
+    old = json.loads(get_config("slim").to_json())
+    del old["overlap_update"]
+    assert get_config("slim").overlap_update and not TrainConfig.from_json(json.dumps(old)).overlap_update
+    assert not SkillPolicy.load(default_policy_path()).config.overlap_update
     with pytest.raises(ValueError, match="unknown configuration"):
         get_config("slim_xl")
     with pytest.raises(ValueError, match="subset"):

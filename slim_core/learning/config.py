@@ -186,6 +186,7 @@ class TrainConfig:
     @classmethod
     def from_json(cls, text: str) -> "TrainConfig":
         values = json.loads(text)
+        values.setdefault("overlap_update", False)  # written before the field existed: trained sequentially
         values["critics"] = tuple(
             CriticSpec(c["name"], tuple(c["rewards"]), c["normalize_rewards"]) for c in values["critics"]
         )
