@@ -53,7 +53,7 @@ def test_config_round_trips_through_json_and_rejects_bad_values():
     old = json.loads(get_config("slim").to_json())
     del old["overlap_update"]
     assert get_config("slim").overlap_update and not TrainConfig.from_json(json.dumps(old)).overlap_update
-    assert not SkillPolicy.load(default_policy_path()).config.overlap_update
+    assert not SkillPolicy.load(default_policy_path().parents[1] / "slim_pose" / "policy.pt").config.overlap_update
     with pytest.raises(ValueError, match="unknown configuration"):
         get_config("slim_xl")
     with pytest.raises(ValueError, match="subset"):

@@ -65,9 +65,9 @@ def test_held_adversarial_commands_never_enter_an_unsafe_state(monitor):
     assert kinds[CLAMP] + kinds[REPLACE] > 0
 
 
-@pytest.fixture(params=["slim", "slim_overlap", "slim_pose", "slim_start_line"])
+@pytest.fixture(params=["slim", "slim_held", "slim_pose", "slim_start_line"])
 def shipped_policy(request) -> SkillPolicy:
-    """The shipped policy (policies/slim, the same file as policies/slim_held), the two it replaced, and slim_overlap."""
+    """The shipped policy (policies/slim, the same file as policies/slim_overlap) and the three it replaced."""
     return SkillPolicy.load(default_policy_path().parents[1] / request.param / "policy.pt")
 
 
