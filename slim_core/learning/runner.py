@@ -224,11 +224,12 @@ class Trainer:
             self._pending = (self.rollout, self.collector.collect(self.algorithm.acting, self.rollout))
         rollout, stats = self._pending
         spare = self._spare_rollout
+        before_update = self.algorithm.acting_snapshot()  # taken before the update thread can change a weight
         update = _UpdateThread(self.algorithm, rollout)
         update.start()
         try:
             start = time.perf_counter()
-            next_stats = self.collector.collect(self.algorithm.acting_snapshot(), spare)
+            next_stats = self.collector.collect(before_update, spare)
             collect_s = time.perf_counter() - start
         finally:
             update.join()
