@@ -28,7 +28,8 @@ def test_bench_train_reports_training_against_inference_only_stepping(capsys, mo
 
 @pytest.mark.parametrize(
     "argv, message",
-    [(["--rounds", "0"], "--rounds must be >= 1"), (["--set", "bogus=1"], "--set 'bogus=1'"), (["--config", "nope"], "unknown configuration 'nope'")],
+    [(["--rounds", "0"], "--rounds must be >= 1"), (["--set", "bogus=1"], "--set 'bogus=1'"), (["--config", "nope"], "unknown configuration 'nope'"),
+     (["--set", "overlap_update=false"], "chosen by --sequential")],
 )
 def test_bench_train_refuses_bad_input_in_one_line(capsys, argv, message):
     assert main(["bench", "train", *argv]) == 2

@@ -3,8 +3,9 @@ world and batch under the same policy's inference only.
 
 Train rounds: full iterations (collection with storage, phi update, three critics' GAE, PPO),
 as ``slim train`` runs them: each iteration's update beside the next one's collection
-(``TrainConfig.overlap_update``), or with ``--sequential`` one after the other. Env-only rounds: the same world and batch size stepped by the
-same learner's ``act`` (the policy's inference), nothing stored or learnt. Rounds alternate, medians
+(``TrainConfig.overlap_update``), or with ``--sequential`` one after the other. Env-only rounds:
+the same world and batch size stepped by the same learner's ``act`` (the policy's inference),
+nothing stored or learnt. Rounds alternate, medians
 are reported, and ``ratio`` = train / env-only. Overlapped training keeps the world on
 ``--threads`` threads (default 1) and puts the update on another core, so its env-only baseline
 is also timed on every core (``ratio_all_cores``: training against the fastest stepping this
@@ -57,7 +58,10 @@ def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: b
         raise ValueError("--rounds must be >= 1")
     cores = os.cpu_count() or 1
     threads = threads or (1 if overlap else cores)
-    config = get_config(config_name, **{**parse_overrides(list(overrides)), "overlap_update": overlap})
+    fields = parse_overrides(list(overrides))
+    if "overlap_update" in fields:
+        raise ValueError("the mode is chosen by --sequential, not --set overlap_update")
+    config = get_config(config_name, **fields, overlap_update=overlap)
     batch = config.n_envs * config.rollout_steps
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(config, tmp, seed=0, threads=threads)
