@@ -125,9 +125,12 @@ def run(args: argparse.Namespace) -> int:
         for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # a second signal must not cut the shutdown short
             signal.signal(signum, signal.SIG_IGN)
         codes = graph.stop()
+    failed = {node: code for node, code in codes.items() if code != 0}
+    for node, code in failed.items():  # a negative code is the signal that ended it (-9: killed after the stop timeout)
+        print(f"slim ros run: {node} exited with {code} at shutdown; its log's end:\n{graph.log(node)[-1500:]}", file=sys.stderr)
     if stats_path.exists():
         print(json.dumps(json.loads(stats_path.read_text())))
-    return 0 if all(code == 0 for code in codes.values()) else 1
+    return 1 if failed else 0
 
 
 def send(args: argparse.Namespace) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import signal
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -18,6 +19,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
@@ -181,15 +183,29 @@ def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
     return wrapper
 
 
+# How often a spinning node looks at its stop flag (s): the shutdown's latency, and nothing else.
+STOP_POLL_S = 0.1
+
+
 def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:
-    """Start node(s) on one SingleThreadedExecutor; shut down cleanly on Ctrl-C / SIGTERM.
+    """Start node(s) on one SingleThreadedExecutor; shut down cleanly on Ctrl-C / SIGINT / SIGTERM.
 
     The MultiThreadedExecutor of rclpy 7.1.6 collapses to a few Hz, hence single-threaded.
     The network rule is checked before rclpy touches DDS.
+
+    The signals are this function's, not rclpy's: rclpy's handler shuts the context down from
+    another thread, and an executor caught between two waits then either fails to build its wait
+    set ("the given context is not valid", exit 1) or never wakes (killed after the graph's stop
+    timeout); 4 of 15 `slim ros run` stops went one of those ways. Here a signal only sets a flag,
+    the executor spins in STOP_POLL_S slices and, once the flag is up, the callback in progress has
+    finished, the nodes close and the context goes down on this thread.
     """
     factories = node_factory if isinstance(node_factory, tuple) else (node_factory,)
     require_confinement("this node")
-    rclpy.init(args=args)
+    stop: list[int] = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda received, frame: stop.append(received))
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Node] = []
     code = 0
     try:
@@ -197,8 +213,9 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
         for factory in factories:
             nodes.append(factory())
             executor.add_node(nodes[-1])
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=STOP_POLL_S)
+    except ExternalShutdownException:
         pass
     except (ValueError, FileNotFoundError) as error:  # bad parameters or files: one line, not a traceback
         print(f"{getattr(factory, '__name__', 'node')}: {error}", file=sys.stderr)
