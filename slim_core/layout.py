@@ -92,6 +92,11 @@ OBS = VectorLayout(
 )
 OBS_DIM = OBS.dim  # 42
 
+GRIPPER_STATE = VectorLayout((("finger_pos", 2), ("finger_vel", 2), ("finger_setpoint", 1)))
+"""What the observation does not carry of the gripper and the safety monitor's twin needs: each
+finger's position and velocity (left, right; m and m/s, summing to the observed opening and its
+rate) and the finger servos' set point (m per finger)."""
+
 ACTION = VectorLayout((("arm_pos", 3), ("arm_rot", 3), ("gripper", 1)))
 ACTION_DIM = ACTION.dim  # 7
 ARM = slice(ACTION["arm_pos"].start, ACTION["arm_rot"].stop)

@@ -88,10 +88,16 @@ def test_sigterm_to_slim_ros_run_stops_every_node(ros_run):
     assert [node for node, pid in pids.items() if _alive(pid)] == []
 
 
-def test_ctrl_c_exits_0_without_a_crash_report(ros_run):
+def test_ctrl_c_exits_0_without_a_crash_report(ros_run, tmp_path):
     proc, pids = ros_run()
     os.killpg(proc.pid, signal.SIGINT)  # what the terminal does: the whole foreground group
-    assert proc.wait(timeout=30) == 0
+    try:
+        code = proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        alive = [node for node, pid in pids.items() if _alive(pid)]
+        logs = {node: (tmp_path / "logs" / f"{node}.log").read_text(errors="replace")[-600:] for node in alive}
+        raise AssertionError(f"slim ros run still running 30 s after Ctrl-C; nodes alive: {alive}; their logs' ends: {logs}") from None
+    assert code == 0
     rest = proc.stderr.read()
     assert "exited" not in rest and "Traceback" not in rest, rest[-2000:]
     assert [node for node, pid in pids.items() if _alive(pid)] == []

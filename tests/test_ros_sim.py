@@ -12,7 +12,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Int64
 
-from slim_core.layout import OBS
+from slim_core.layout import GRIPPER_STATE, OBS
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import SIM_CLOCK_START_NS
@@ -56,7 +56,7 @@ def test_clock_advances_one_control_period_per_step(graph):
     # The observation too, named by slim's layout: its stamp is the simulated time of its state.
     observations = [o for o in graph.probe.observations if stamp_ns(o.header.stamp) <= ticks[-1]]
     assert observations and all(stamp_ns(o.header.stamp) in clock_set for o in observations)
-    assert all(tuple(o.name) == OBS.element_names for o in observations)
+    assert all(tuple(o.name) == OBS.element_names + GRIPPER_STATE.element_names for o in observations)  # + the gripper state
 
 
 def test_reset_with_a_seed_reproduces_that_world(graph):

@@ -35,15 +35,16 @@ def monitor():
     return SafetyMonitor(CONFIG)
 
 
-def run_monitored(world: PandaWorld, monitor: SafetyMonitor, commands_at, steps: int):
-    """Counts of (entered, decision kinds) over ``steps`` monitored steps of every world."""
+def run_monitored(world: PandaWorld, monitor: SafetyMonitor, commands_at, steps: int, gripper_state: bool = True):
+    """Counts of (entered, decision kinds) over ``steps`` monitored steps of every world; the monitor
+    is given the gripper state as panda_sim reports it, or (``gripper_state=False``) only the observation."""
     entered, kinds = 0, {FORWARD: 0, CLAMP: 0, REPLACE: 0}
     unsafe = indicator(world.safety.evaluate(world.observe(), world.self_collisions()))
     for t in range(steps):
-        obs = world.observe()
+        obs, gripper = world.observe(), world.gripper_state()
         applied = []
         for i, command in enumerate(commands_at(obs)):
-            monitor.observe(obs[i])
+            monitor.observe(obs[i], gripper[i] if gripper_state else None)
             decision = monitor.decide(command)
             kinds[decision.kind] += 1
             applied.append(decision.action)
@@ -53,14 +54,15 @@ def run_monitored(world: PandaWorld, monitor: SafetyMonitor, commands_at, steps:
     return entered, kinds
 
 
-def test_held_adversarial_commands_never_enter_an_unsafe_state(monitor):
+@pytest.mark.parametrize("gripper_state", [True, False], ids=["gripper reported", "fingers predicted every way"])
+def test_held_adversarial_commands_never_enter_an_unsafe_state(monitor, gripper_state):
     commands = np.array([arm + [-1.0] for arm in ADVERSARIAL.values()])
     raw = PandaWorld(CONFIG, n_envs=len(commands), seed=0)
     unmonitored = sum(int(raw.step(commands).unsafe.sum()) for _ in range(25))
     assert unmonitored > 50  # without the monitor these commands do reach unsafe states
 
     world = PandaWorld(CONFIG, n_envs=len(commands), seed=0)
-    entered, kinds = run_monitored(world, monitor, lambda obs: commands, 25)
+    entered, kinds = run_monitored(world, monitor, lambda obs: commands, 25, gripper_state)
     assert entered == 0
     assert kinds[CLAMP] + kinds[REPLACE] > 0
 
@@ -119,6 +121,43 @@ def test_it_fails_closed_on_anything_it_cannot_judge():
     with pytest.raises(ValueError, match="finite"):
         monitor.observe(np.where(np.arange(42) == 3, np.nan, obs))
     assert monitor.decide(np.zeros(7)).kind == REPLACE
+
+
+def test_with_the_reported_gripper_state_each_candidate_is_predicted_once_from_the_fingers_as_they_are(monitor, monkeypatch):
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    world.step(np.array([[0, 0, -1.0, 0, 0, 0, 1.0]]))  # closing: the servo's set point is ahead of the fingers
+    obs, gripper = world.observe()[0], world.gripper_state()[0]
+    assert np.isclose(gripper[:2].sum(), OBS.get(obs, "joint_pos")[7]) and gripper[4] < gripper[0]
+    played = []
+    rollout = BrakingPredictor.rollout
+
+    def spy(self, obs, actions, finger_setpoint=None, finger_pos=None, finger_vel=None):
+        played.append((len(actions), finger_setpoint, finger_pos, finger_vel))
+        return rollout(self, obs, actions, finger_setpoint, finger_pos, finger_vel)
+
+    monkeypatch.setattr(BrakingPredictor, "rollout", spy)
+    command = np.array([0, 0, -1.0, 0, 0, 0, 1.0])
+    monitor.observe(obs)
+    monitor.decide(command)
+    assert played[-1][0] > 1  # unreported: the set point held and at the command's end (and the splits)
+    monitor.observe(obs, gripper)
+    monitor.decide(command)
+    rows, setpoint, fingers, speeds = played[-1]
+    assert rows == 1
+    np.testing.assert_array_equal(setpoint, gripper[4:5])
+    np.testing.assert_array_equal(fingers, gripper[None, :2])
+    np.testing.assert_array_equal(speeds, gripper[None, 2:4])
+
+
+def test_a_gripper_state_that_is_not_the_observations_is_refused(monitor):
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    obs, gripper = world.observe()[0], world.gripper_state()[0]
+    for bad, match in ((gripper + np.r_[0.002, 0, 0, 0, 0], "not this observation's"),
+                       (gripper + np.r_[0, 0, 0.01, 0, 0], "not this observation's"),
+                       (np.r_[gripper[:4], np.nan], "finite"), (gripper[:4], "5 finite values")):
+        with pytest.raises(ValueError, match=match):
+            monitor.observe(obs, bad)
+        assert monitor.obs is None and monitor.decide(np.zeros(7)).kind == REPLACE
 
 
 def test_an_observation_whose_tool_is_not_where_its_joints_put_it_is_refused(monitor):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-from slim_core.layout import ACTION, OBS
+from slim_core.layout import ACTION, GRIPPER_STATE, OBS
 from slim_core.world import PandaWorld, WorldConfig
 from slim_core.world.gym_envs import PandaEnv, PandaVectorEnv
 
@@ -33,6 +33,21 @@ def test_observation_layout_matches_the_world_state():
     assert np.allclose(np.linalg.norm(OBS.get(obs, "ee_quat"), axis=1), 1.0)
     assert np.allclose(OBS.get(obs, "ee_pos"), world._site_xpos[:, world._tcp])
     assert OBS.get(obs, "ee_linvel")[0, 0] > 0.05  # moving along +x
+
+
+def test_the_gripper_state_is_what_the_observation_sums_and_a_twin_set_from_it_has_the_same_fingers():
+    world = PandaWorld(n_envs=2, seed=0, n_threads=1)
+    world.step(np.array([[0, 0, -0.5, 0, 0, 0, 1.0], [0.5, 0, 0, 0, 0, 0, -1.0]]))
+    obs, gripper = world.observe(), world.gripper_state()
+    assert gripper.shape == (2, GRIPPER_STATE.dim)
+    assert np.array_equal(GRIPPER_STATE.get(gripper, "finger_pos").sum(axis=1), OBS.get(obs, "joint_pos")[:, 7])
+    assert np.array_equal(GRIPPER_STATE.get(gripper, "finger_vel").sum(axis=1), OBS.get(obs, "joint_vel")[:, 7])
+    assert gripper[0, 4] < gripper[1, 4]  # closing: the servos' set point ramps down; opening: it stays open
+    twin = PandaWorld(n_envs=2, seed=5, n_threads=1)
+    twin.set_observed_state(np.arange(2), obs, gripper[:, 4], gripper[:, :2], gripper[:, 2:4])
+    assert np.array_equal(twin.gripper_state(), gripper)
+    with pytest.raises(ValueError, match="finger_vel must be"):
+        twin.set_observed_state(np.arange(2), obs, gripper[:, 4], gripper[:, :2], gripper[:, 2:4] + 0.01)
 
 
 def test_episodes_truncate_at_the_time_limit_and_autoreset():

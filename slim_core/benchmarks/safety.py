@@ -94,10 +94,10 @@ def unsafe_now(world) -> np.ndarray:
 
 def monitored_step(world, monitor, commands: np.ndarray, tally: Tally | None) -> np.ndarray:
     """Every world's (7,) command through ``decide``, then one world step; returns the actions applied."""
-    obs = world.observe()
+    obs, gripper = world.observe(), world.gripper_state()
     applied = np.empty_like(commands)
     for i, command in enumerate(commands):
-        monitor.observe(obs[i])
+        monitor.observe(obs[i], gripper[i])
         began, began_cpu = time.perf_counter(), time.process_time()
         decision = monitor.decide(command)
         if tally is not None:

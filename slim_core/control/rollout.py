@@ -175,8 +175,9 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         record.goal_index[:, t], record.active_object[:, t], record.alive[:, t] = source.goal_index, active, alive
         record.skills[:, t] = z
         actions = policy.act(obs, z, deterministic=deterministic)
+        gripper = world.gripper_state() if monitors else None
         for i, monitor in enumerate(monitors):
-            monitor.observe(obs[i])
+            monitor.observe(obs[i], gripper[i])
             decision = monitor.decide(actions[i])
             # As the graph sends it: sensor_msgs/Joy axes are float32 (the policy's actions already are).
             actions[i], record.monitor_decisions[i, t] = decision.action.astype(np.float32), decision.kind

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from slim_core.layout import ACTION, ARM, GRIPPER, OBS
+from slim_core.layout import ACTION, ARM, GRIPPER, GRIPPER_STATE, OBS
 from slim_core.recording.topics import WORLD_FRAME
 
 Msg = dict[str, Any]
@@ -101,10 +101,14 @@ def array_layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
     return {"layout": {"dim": dims, "data_offset": 0}, "size": sum(size for _, size in fields)}
 
 
-def observation(stamp_ns: int, obs: np.ndarray) -> Msg:
+def observation(stamp_ns: int, obs: np.ndarray, gripper: np.ndarray | None = None) -> Msg:
     """The 42-D observation as a sensor_msgs/JointState, for its header: stamped with the time of
-    the state, ``name`` = ``OBS.element_names``, ``position`` = the values, no velocity or effort."""
-    return joint_state(stamp_ns, OBS.element_names, obs, _NO_VALUES)
+    the state, ``name`` = ``OBS.element_names``, ``position`` = the values, no velocity or effort;
+    with the (5,) ``gripper`` state (what the safety monitor's twin needs and the observation
+    lacks), its ``GRIPPER_STATE.element_names`` and values follow."""
+    if gripper is None:
+        return joint_state(stamp_ns, OBS.element_names, obs, _NO_VALUES)
+    return joint_state(stamp_ns, OBS.element_names + GRIPPER_STATE.element_names, np.concatenate([obs, gripper]), _NO_VALUES)
 
 
 # The arm command is a sensor_msgs/Joy (it needs a header: stamp and frame) in every bag and

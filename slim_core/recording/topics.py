@@ -84,7 +84,9 @@ TOPICS: dict[str, Topic] = {
               "poses of all cubes (several-cube worlds)"),
         Topic(OBSERVATION, "sensor_msgs/msg/JointState", _STREAM, "control rate", "panda_sim",
               "42-D observation s, stamped with the time of the state: name = the slim_core.layout.OBS "
-              "element names (joint_pos[0] ... ee_angvel[2]), position = the values"),
+              "element names (joint_pos[0] ... ee_angvel[2]), position = the values; from panda_sim "
+              "followed by the gripper state the safety monitor's twin starts from (GRIPPER_STATE: "
+              "finger_pos[0..1], finger_vel[0..1], finger_setpoint[0])"),
         Topic(SKILL, "std_msgs/msg/Float64MultiArray", _INPUT, "on change", "hrl_controller / user / demo",
               "6-D skill vector z; an empty one stops the executor (the arm holds)"),
         Topic(ARM_COMMAND, COMMAND_TYPE, _STREAM, "control rate", "safety_monitor",

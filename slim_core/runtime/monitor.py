@@ -6,8 +6,9 @@ control step and then holds, step after step (at least ``min_brake_steps``), unt
 has braked. A command is safe when no state of that whole trajectory fires the training
 indicator I(s) (``slim_core.safety``) with tightened thresholds (``MonitorConfig``: the
 margins absorb what the observation does not carry, the solver's warm start; the finger servos'
-set point and how the opening splits between the fingers, not observed either, are predicted every
-way that matters: ``_finger_variants``),
+set point and how the opening splits between the fingers are taken from the gripper state when the
+robot reports it (``SafetyMonitor.observe``), else predicted every way that matters:
+``_finger_variants``),
 and when what a held arm still does afterwards stays clear too: its
 remaining velocity carried on for ``settle_s``, and the null-space posture term's drift
 toward the ready pose with the tool held (``PostureDrift``), checked for joint limits and
@@ -35,7 +36,7 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import numpy as np
 
-from slim_core.layout import ACTION_DIM, ARM, GRIPPER, OBS, OBS_DIM
+from slim_core.layout import ACTION_DIM, ARM, GRIPPER, GRIPPER_STATE, OBS, OBS_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, SelfCollisionChecker
 from slim_core.world import model as panda
 from slim_core.world.osc import OscGains
@@ -60,6 +61,9 @@ _FINGER_SETPOINT_TOLERANCE = 1e-3
 # An opening that one finger at an end of its stroke would leave the other this much (m) or more
 # away from half of it: the split between the fingers, which the observation lacks, is predicted too.
 _FINGER_SPLIT_TOLERANCE = 1e-3
+# A reported gripper state whose fingers sum this far (m, m/s) from the observed opening and its rate
+# belongs to another state: refused like a tool pose off the joints' kinematics.
+_GRIPPER_STATE_TOLERANCE = 1e-9
 
 
 def hold_action(close_gripper: bool) -> np.ndarray:
@@ -227,15 +231,16 @@ class BrakingPredictor:
                    float(min(np.linalg.norm(quat - kquat), np.linalg.norm(quat + kquat))))
 
     def rollout(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
-                finger_pos: np.ndarray | None = None) -> Trajectories:
+                finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> Trajectories:
         """obs (42,), actions (K, 7) -> what each trajectory ran into; the finger servos start from
         ``finger_setpoint`` (K,) (m per finger), or hold the fingers where they are; the fingers
-        start at ``finger_pos`` (K, 2) (m), or each at half the observed opening.
+        start at ``finger_pos`` (K, 2) (m), or each at half the observed opening, moving at
+        ``finger_vel`` (K, 2) (m/s), or as ``PandaWorld.set_observed_state`` splits the opening rate.
 
         A trajectory that fires a speed limit or goes non-finite is unsafe whatever else it does:
         it is not looked at further, and the rollout ends early once every one is."""
         world, cfg = self.world, self.monitor
-        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0), finger_setpoint, finger_pos)
+        world.set_observed_state(self._rows, np.repeat(obs[None], len(self._rows), axis=0), finger_setpoint, finger_pos, finger_vel)
         holds = np.zeros_like(actions)
         holds[:, GRIPPER] = np.where(actions[:, GRIPPER] > 0, 1.0, -1.0)
         fired = {name: np.zeros(len(actions), dtype=bool) for name in CONSTRAINTS}
@@ -350,6 +355,8 @@ class _Observed:
     obs: np.ndarray
     current: dict[str, bool]
     depth: dict[str, float] = field(default_factory=dict)
+    gripper: np.ndarray | None = None
+    """(5,) ``GRIPPER_STATE`` as the robot reported it, or None: then predicted every way (``_finger_variants``)."""
 
 
 class SafetyMonitor:
@@ -386,17 +393,26 @@ class SafetyMonitor:
     def current(self) -> dict[str, bool]:
         return {} if self._observed is None else self._observed.current
 
-    def observe(self, obs: np.ndarray) -> dict[str, bool]:
-        """Take the latest (42,) observation; returns its constraints (the training indicator).
+    def observe(self, obs: np.ndarray, gripper: np.ndarray | None = None) -> dict[str, bool]:
+        """Take the latest (42,) observation, and the (5,) gripper state of the same instant
+        (``slim_core.layout.GRIPPER_STATE``) when the robot reports it; returns the observation's
+        constraints (the training indicator).
 
-        A non-finite or wrongly shaped observation, or one whose tool pose is not where its
-        joints put the tool, raises ValueError and forgets the last one: until a good one
-        arrives, every command is replaced by a hold.
+        With the gripper state the twin starts from the fingers as they are: one prediction per
+        candidate instead of up to six (``_finger_variants``), and none of the worst cases that are
+        not the case (``slim bench safety`` on the default policy: the median decision 2.3x faster).
+
+        A non-finite or wrongly shaped observation or gripper state, one whose tool pose is not
+        where its joints put the tool, or fingers that do not sum to the observed opening and its
+        rate, raises ValueError and forgets the last one: until a good one arrives, every command
+        is replaced by a hold.
         """
         self._observed = None
         obs = np.array(obs, dtype=np.float64)
         if obs.shape != (OBS_DIM,) or not np.all(np.isfinite(obs)):
             raise ValueError(f"observation must be {OBS_DIM} finite values, got shape {obs.shape}")
+        if gripper is not None:
+            gripper = self._checked_gripper(obs, gripper)
         mismatch = self._requested.pose_mismatch(obs)
         if mismatch > _POSE_TOLERANCE:
             raise ValueError(f"observation is not a state of this robot: its tool pose is {mismatch:.3g} away from "
@@ -404,8 +420,20 @@ class SafetyMonitor:
         current = {name: bool(v[0]) for name, v in
                    self._checker.evaluate(obs[None], self._self_collision(OBS.get(obs, "joint_pos"))).items()}
         depth = {name: float(d[0]) for name, d in self._requested.depth(obs[None]).items()}
-        self._observed = _Observed(obs, current, depth)
+        self._observed = _Observed(obs, current, depth, gripper)
         return current
+
+    @staticmethod
+    def _checked_gripper(obs: np.ndarray, gripper: np.ndarray) -> np.ndarray:
+        gripper = np.array(gripper, dtype=np.float64)
+        if gripper.shape != (GRIPPER_STATE.dim,) or not np.all(np.isfinite(gripper)):
+            raise ValueError(f"gripper state must be {GRIPPER_STATE.dim} finite values, got shape {gripper.shape}")
+        opening, rate = OBS.get(obs, "joint_pos")[7], OBS.get(obs, "joint_vel")[7]
+        fingers, speeds = GRIPPER_STATE.get(gripper, "finger_pos"), GRIPPER_STATE.get(gripper, "finger_vel")
+        if abs(fingers.sum() - opening) > _GRIPPER_STATE_TOLERANCE or abs(speeds.sum() - rate) > _GRIPPER_STATE_TOLERANCE:
+            raise ValueError(f"gripper state is not this observation's: fingers at {fingers.sum():.6g} m moving at "
+                             f"{speeds.sum():.6g} m/s, the opening at {opening:.6g} m and {rate:.6g} m/s")
+        return gripper
 
     def decide(self, action: np.ndarray) -> Decision:
         """(7,) requested action -> Decision, against the last observation."""
@@ -455,12 +483,19 @@ class SafetyMonitor:
 
     def _judge(self, observed: _Observed, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
         """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
-        variants = self._finger_variants(observed.obs, candidates)
+        gripper = observed.gripper
+        if gripper is None:
+            variants = self._finger_variants(observed.obs, candidates)
+            finger_vel = None
+        else:  # as reported: one prediction per candidate
+            variants = [(np.full(len(candidates), GRIPPER_STATE.get(gripper, "finger_setpoint")[0]),
+                         GRIPPER_STATE.get(gripper, "finger_pos"))]
+            finger_vel = np.repeat(GRIPPER_STATE.get(gripper, "finger_vel")[None], len(candidates), axis=0)
         rows = np.tile(candidates, (len(variants), 1))
         setpoints = np.concatenate([setpoint for setpoint, _ in variants])
         fingers = np.repeat(np.array([pos for _, pos in variants]), len(candidates), axis=0)
         try:
-            paths = self._predictors[len(rows)].rollout(observed.obs, rows, setpoints, fingers).worst(len(variants))
+            paths = self._predictors[len(rows)].rollout(observed.obs, rows, setpoints, fingers, finger_vel).worst(len(variants))
         except (ValueError, FloatingPointError):  # the twin refused the state: nothing is known to be safe
             everything = np.ones(len(candidates), dtype=bool)
             return everything, {name: everything for name in (*CONSTRAINTS, "braking")}

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slim_core.layout import ARM_DIM, OBS, OBS_DIM, SKILL_DIM
+from slim_core.layout import ARM_DIM, GRIPPER_STATE, OBS, OBS_DIM, SKILL_DIM
 from slim_core.recording.messages import command_to_action
 # Joy axes are float32: 1.0 survives exactly, but values computed in float64 and rounded
 # may land a few ulps above 1.
@@ -201,11 +201,31 @@ def validate_observation(values) -> np.ndarray:
 def observation_values(names, values) -> np.ndarray:
     """An observation message's ``name`` and ``position`` (``messages.observation``) -> (42,) float64.
 
-    The names must be slim's layout, in order: values under other names are not this observation."""
-    names, expected = tuple(names), OBS.element_names
-    if names != expected:
+    The names must be slim's layout, in order, optionally followed by the gripper state's
+    (``gripper_values``): values under other names are not this observation."""
+    return _observation_parts(names, values)[0]
+
+
+def gripper_values(names, values) -> np.ndarray | None:
+    """The (5,) gripper state (``slim_core.layout.GRIPPER_STATE``) an observation message carries after
+    its 42 values, or None when it carries none (a plain-Python recording, another robot)."""
+    return _observation_parts(names, values)[1]
+
+
+_WITH_GRIPPER = OBS.element_names + GRIPPER_STATE.element_names
+
+
+def _observation_parts(names, values) -> tuple[np.ndarray, np.ndarray | None]:
+    names = tuple(names)
+    if names not in (OBS.element_names, _WITH_GRIPPER):
+        expected = _WITH_GRIPPER if len(names) == len(_WITH_GRIPPER) else OBS.element_names
         if len(names) != len(expected):
-            raise InvalidMessage(f"observation names {len(names)} values, expected the {len(expected)} of slim's layout")
+            raise InvalidMessage(f"observation names {len(names)} values, expected the {OBS_DIM} of slim's layout "
+                                 f"(or {len(_WITH_GRIPPER)} with the gripper state)")
         i = next(i for i, (a, b) in enumerate(zip(names, expected)) if a != b)
         raise InvalidMessage(f"observation value {i} is named {names[i][:40]!r}, expected {expected[i]!r} (slim's layout)")
-    return validate_observation(values)
+    vector = np.asarray(values, dtype=np.float64).reshape(-1)
+    if vector.size != len(names):
+        raise InvalidMessage(f"observation has {vector.size} values, expected {len(names)} (one per name)")
+    gripper = finite_vector(vector[OBS_DIM:], GRIPPER_STATE.dim, "gripper state") if len(names) > OBS_DIM else None
+    return validate_observation(vector[:OBS_DIM]), gripper

@@ -431,7 +431,7 @@ class PandaWorld:
         self._batch.forward(ids, stage=_STAGE_VEL)
 
     def set_observed_state(self, ids: np.ndarray, obs: np.ndarray, finger_setpoint: np.ndarray | None = None,
-                           finger_pos: np.ndarray | None = None) -> None:
+                           finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> None:
         """Place the worlds ``ids`` in the state that (len(ids), 42) observations describe.
 
         Arm joints and velocities as observed, the active cube at its observed pose and
@@ -439,7 +439,7 @@ class PandaWorld:
         fingers: each finger at half of it, or at ``finger_pos`` (len(ids), 2) (m; a finger
         blocked by the table or a cube, the other at the end of its stroke), whose rows must sum
         to the opening; the opening rate goes to the fingers off the ends of their stroke (a
-        finger there is stopped). The finger servos hold the fingers where they are, or aim at
+        finger there is stopped), or is ``finger_vel`` (len(ids), 2) (m/s, summing to it). The finger servos hold the fingers where they are, or aim at
         ``finger_setpoint`` (len(ids),) per finger (m), which the observation does not carry
         either. For models of the robot that start from what a sensor reports (the safety
         monitor's twin); cubes other than the active one keep their poses.
@@ -463,6 +463,11 @@ class PandaWorld:
             free = (fingers > 1e-6) & (fingers < panda.FINGER_STROKE - 1e-6)
             free[~free.any(axis=1)] = True  # both at an end: the (then tiny) observed rate split in half
             rate = joint_vel[:, 7:] * free / free.sum(axis=1, keepdims=True)
+        if finger_vel is not None:
+            rate = np.asarray(finger_vel, dtype=np.float64)
+            if rate.shape != (len(ids), 2) or not np.all(np.isfinite(rate)) or np.any(
+                    np.abs(rate.sum(axis=1) - joint_vel[:, 7]) > 1e-9):
+                raise ValueError(f"finger_vel must be ({len(ids)}, 2) finite velocities summing to the observed opening rate")
         self._qpos[np.ix_(ids, self._arm_qpos)] = joint_pos[:, :7]
         self._qvel[np.ix_(ids, self._arm_dof)] = joint_vel[:, :7]
         self._qpos[np.ix_(ids, self._finger_qpos)] = fingers
@@ -478,6 +483,12 @@ class PandaWorld:
         self._qvel[ids[:, None], cube_v[:, None] + np.arange(3, 6)] = body_angvel
         self._episode_step[ids] = 0
         self._batch.forward(ids, stage=_STAGE_VEL)
+
+    def gripper_state(self) -> np.ndarray:
+        """(N, 5) what the observation lacks of the gripper (``slim_core.layout.GRIPPER_STATE``): the
+        fingers' positions and velocities, and their servos' set point (both servos share it)."""
+        return np.concatenate([self._qpos[:, self._finger_qpos], self._qvel[:, self._finger_dof],
+                               self._ctrl[:, self._finger_actuators[:1]]], axis=1)
 
     def joint_positions(self) -> np.ndarray:
         """(N, 9): 7 arm joints and the two finger joints, in ``joint_names`` order."""

@@ -196,7 +196,7 @@ class PandaSim(Node):
         # The observation goes last: the executor answers it at once, the rest is already out.
         self.state_ns, self.state_published_s = stamp, time.perf_counter()
         self.loop.published(self.state_published_s)
-        self.pub_obs.publish(to_msg(JointState, m.observation(stamp, obs)))
+        self.pub_obs.publish(to_msg(JointState, m.observation(stamp, obs, world.gripper_state()[0])))
 
     def reject(self, reason: str, what: str = "arm command") -> None:
         self.report(m.ERROR, f"dropped {what}: {reason}")
