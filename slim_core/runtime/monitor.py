@@ -399,8 +399,8 @@ class SafetyMonitor:
         constraints (the training indicator).
 
         With the gripper state the twin starts from the fingers as they are: one prediction per
-        candidate instead of up to six (``_finger_variants``), and none of the worst cases that are
-        not the case (``slim bench safety`` on the default policy: the median decision 2.3x faster).
+        candidate instead of up to six (``_finger_variants``), and no worst case that is not the
+        case vetoes a command (README, ROS *Speed*: the default policy's decisions about half as long).
 
         A non-finite or wrongly shaped observation or gripper state, one whose tool pose is not
         where its joints put the tool, or fingers that do not sum to the observed opening and its
