@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_core.layout import OBS
+from slim_core.layout import GRIPPER_STATE, OBS
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagReader
 from slim_ros.plumbing import stamp_ns
@@ -47,6 +47,12 @@ def graph(tmp_path_factory):
 
 def ee_pos(graph) -> np.ndarray:
     return OBS.get(graph.nodes["panda_sim"].loop.obs, "ee_pos").copy()
+
+
+def test_the_monitor_predicts_from_the_gripper_state_the_simulator_sends(graph):
+    monitor = graph.nodes["safety_monitor"].monitor
+    graph.spin_until(lambda: monitor.gripper is not None, 10, "an observation with its gripper state")
+    assert GRIPPER_STATE.get(monitor.gripper, "finger_pos").sum() == OBS.get(monitor.obs, "joint_pos")[7]
 
 
 def test_before_any_skill_the_monitor_holds_the_arm(graph):

@@ -390,6 +390,11 @@ class SafetyMonitor:
         return None if self._observed is None else self._observed.obs
 
     @property
+    def gripper(self) -> np.ndarray | None:
+        """The gripper state that came with that observation (None: none came, the fingers are guessed)."""
+        return None if self._observed is None else self._observed.gripper
+
+    @property
     def current(self) -> dict[str, bool]:
         return {} if self._observed is None else self._observed.current
 
