@@ -71,6 +71,16 @@ def ros_run(tmp_path):
             os.kill(pid, signal.SIGKILL)
 
 
+def _signal_state(pid: int) -> str:
+    """State, signal masks (hex: blocked, ignored, caught) and kernel wait channel of a process, for a hang's report."""
+    try:
+        status = dict(line.split(":\t", 1) for line in Path(f"/proc/{pid}/status").read_text().splitlines() if ":\t" in line)
+        wchan = Path(f"/proc/{pid}/wchan").read_text()
+    except FileNotFoundError:
+        return "gone"
+    return f"{status['State']} SigBlk {status['SigBlk']} SigIgn {status['SigIgn']} SigCgt {status['SigCgt']} wchan {wchan}"
+
+
 def _alive(pid: int) -> bool:
     try:
         state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
@@ -96,9 +106,11 @@ def test_ctrl_c_exits_0_without_a_crash_report(ros_run, tmp_path):
     except subprocess.TimeoutExpired:
         alive = [node for node, pid in pids.items() if _alive(pid)]
         logs = {node: (tmp_path / "logs" / f"{node}.log").read_text(errors="replace")[-600:] for node in alive}
-        raise AssertionError(f"slim ros run still running 30 s after Ctrl-C; nodes alive: {alive}; their logs' ends: {logs}") from None
-    assert code == 0
+        states = {name: _signal_state(pid) for name, pid in [("slim ros run", proc.pid), *pids.items()]}
+        raise AssertionError(f"slim ros run still running 30 s after Ctrl-C; nodes alive: {alive}; process states: {states}; "
+                             f"their logs' ends: {logs}") from None
     rest = proc.stderr.read()
+    assert code == 0, rest[-2000:]
     assert "exited" not in rest and "Traceback" not in rest, rest[-2000:]
     assert [node for node, pid in pids.items() if _alive(pid)] == []
 

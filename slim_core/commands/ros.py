@@ -102,7 +102,10 @@ def run(args: argparse.Namespace) -> int:
         overrides["recorder"] = {"output_dir": args.record}
         nodes += ("recorder",)
     graph = Graph(log_dir, Path(args.params) if args.params else PARAMS_FILE, overrides, args.realtime_priority)
-    for signum in (signal.SIGTERM, signal.SIGHUP):  # like Ctrl-C: stop the nodes, then exit 0
+    # Each stops the nodes, then exits 0. SIGINT too, explicitly: a shell that starts a command in
+    # the background (`&`, nohup) starts it with SIGINT ignored, and Python keeps that, so the
+    # terminal's or a supervisor's SIGINT did nothing (the test suite, started so, hung on it).
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, _interrupt)
     try:
         graph.start(nodes)
@@ -197,7 +200,8 @@ def follow(args: argparse.Namespace) -> int:
     }
     sender_clock = [] if args.real_time else ["--ros-args", "-p", "use_sim_time:=true"]
     graph = Graph(Path(args.log_dir), overrides=overrides)
-    signal.signal(signal.SIGTERM, _interrupt)
+    for signum in (signal.SIGINT, signal.SIGTERM):  # SIGINT explicitly: see run()
+        signal.signal(signum, _interrupt)
     try:
         graph.start(GOAL_GRAPH + ("recorder",))
         graph.wait_ready()

@@ -122,13 +122,19 @@ class Reporter:
 
 def ready_when_matched(node: Node, endpoints: list, message: str) -> None:
     """Log ``message`` (the "<node> ready" line launchers wait for) once every endpoint, a
-    publisher or a subscription, has a match: from then on nothing sent on them is lost."""
+    publisher or a subscription, has a match: from then on nothing sent on them is lost. Under
+    ``use_sim_time`` also once the node's clock has started: a node still at time 0 judges a
+    message stamped by the graph's clock as far in the future (in lockstep a goal the controller
+    rejected so, before its first /clock, was never sent again: the graph waited for ever)."""
     def matched(endpoint) -> bool:
         count = endpoint.get_subscription_count if hasattr(endpoint, "get_subscription_count") else endpoint.get_publisher_count
         return count() > 0
 
+    def clock_started() -> bool:
+        return not node.get_parameter("use_sim_time").value or node.get_clock().now().nanoseconds > 0
+
     def check() -> None:
-        if all(matched(e) for e in endpoints):
+        if all(matched(e) for e in endpoints) and clock_started():
             timer.cancel()
             node.get_logger().info(message)
 
