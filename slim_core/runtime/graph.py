@@ -2,8 +2,9 @@
 
 Each node runs as ``python -m slim_ros.<node> --ros-args --params-file <yaml> -p ...`` (the
 same entry points colcon installs to lib/slim_ros/), logs to its own file, and is stopped
-with SIGINT (rclpy's clean shutdown), then SIGKILL if it hangs. No rclpy in this module:
-the caller must already be inside the loopback-only namespace (``netns.require_confinement``).
+with SIGINT (each node's clean shutdown: ``slim_ros.plumbing.run``), then SIGKILL if it
+hangs. No rclpy in this module: the caller must already be inside the loopback-only
+namespace (``netns.require_confinement``).
 
 Nodes run in their own process group, so a terminal's Ctrl-C reaches only the parent, which
 then stops them in order (no node dies before the parent knows it is shutting down), and they
