@@ -17,7 +17,7 @@ from slim_core.runtime.topics import GRAPH, graph_table
 from slim_core.runtime.validation import (
     InvalidMessage,
     StampPolicy,
-    gripper_values,
+    observation_parts,
     observation_values,
     validate_arm_command,
     validate_observation,
@@ -92,22 +92,22 @@ def test_an_observation_message_is_read_by_its_names():
         observation_values(swapped, msg["position"])
     with pytest.raises(InvalidMessage, match="names 9 values, expected the 42 of slim's layout"):
         observation_values(ARM_JOINTS + FINGER_JOINTS, np.zeros(9))  # a /joint_states message is not an observation
-    assert gripper_values(msg["name"], msg["position"]) is None
+    assert observation_parts(msg["name"], msg["position"])[1] is None
 
 
 def test_panda_sims_observation_carries_the_gripper_state_after_its_42_values():
     msg = messages.observation(NOW, np.arange(42.0), np.arange(42.0, 47.0))
     assert msg["name"][42:] == ("finger_pos[0]", "finger_pos[1]", "finger_vel[0]", "finger_vel[1]", "finger_setpoint[0]")
     np.testing.assert_array_equal(observation_values(msg["name"], msg["position"]), np.arange(42.0))
-    np.testing.assert_array_equal(gripper_values(msg["name"], msg["position"]), np.arange(42.0, 47.0))
+    np.testing.assert_array_equal(observation_parts(msg["name"], msg["position"])[1], np.arange(42.0, 47.0))
     renamed = list(msg["name"])
     renamed[46] = "finger_force[0]"
     with pytest.raises(InvalidMessage, match=r"value 46 is named 'finger_force\[0\]', expected 'finger_setpoint\[0\]'"):
         observation_values(renamed, msg["position"])
     with pytest.raises(InvalidMessage, match="46 values, expected 47"):
-        gripper_values(msg["name"], msg["position"][:46])
+        observation_parts(msg["name"], msg["position"][:46])
     with pytest.raises(InvalidMessage, match="gripper state contains NaN/Inf"):
-        gripper_values(msg["name"], np.r_[msg["position"][:46], np.nan])
+        observation_parts(msg["name"], np.r_[msg["position"][:46], np.nan])
 
 
 # ---------------------------------------------------------------- the monitor

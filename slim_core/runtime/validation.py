@@ -199,23 +199,21 @@ def validate_observation(values) -> np.ndarray:
 
 
 def observation_values(names, values) -> np.ndarray:
-    """An observation message's ``name`` and ``position`` (``messages.observation``) -> (42,) float64.
-
-    The names must be slim's layout, in order, optionally followed by the gripper state's
-    (``gripper_values``): values under other names are not this observation."""
-    return _observation_parts(names, values)[0]
-
-
-def gripper_values(names, values) -> np.ndarray | None:
-    """The (5,) gripper state (``slim_core.layout.GRIPPER_STATE``) an observation message carries after
-    its 42 values, or None when it carries none (a plain-Python recording, another robot)."""
-    return _observation_parts(names, values)[1]
+    """An observation message's ``name`` and ``position`` (``messages.observation``) -> (42,) float64
+    (``observation_parts`` without the gripper state)."""
+    return observation_parts(names, values)[0]
 
 
 _WITH_GRIPPER = OBS.element_names + GRIPPER_STATE.element_names
 
 
-def _observation_parts(names, values) -> tuple[np.ndarray, np.ndarray | None]:
+def observation_parts(names, values) -> tuple[np.ndarray, np.ndarray | None]:
+    """An observation message's ``name`` and ``position`` -> the (42,) observation and the (5,)
+    gripper state (``slim_core.layout.GRIPPER_STATE``) that panda_sim sends after it, or None when
+    the message carries none (a plain-Python recording, another robot).
+
+    The names must be slim's layout, in order, optionally followed by the gripper state's: values
+    under other names are not this observation."""
     names = tuple(names)
     if names not in (OBS.element_names, _WITH_GRIPPER):
         expected = _WITH_GRIPPER if len(names) == len(_WITH_GRIPPER) else OBS.element_names

@@ -22,7 +22,7 @@ from sensor_msgs.msg import JointState, Joy
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
-from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, gripper_values, observation_values
+from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, observation_parts
 from slim_core.world.world import WorldConfig
 from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, stamp_ns, to_msg
 
@@ -80,7 +80,7 @@ class SafetyMonitorNode(Node):
             return  # the simulator republished the state it waits on: judged once
         try:
             self.observation_source.admit(info, stamp)
-            self.monitor.observe(observation_values(msg.name, msg.position), gripper_values(msg.name, msg.position))
+            self.monitor.observe(*observation_parts(msg.name, msg.position))
         except ValueError as error:  # InvalidMessage, or a state the monitor refuses: it now holds
             self.observed_ns = None
             self.report(m.ERROR, f"dropped observation: {error}")
