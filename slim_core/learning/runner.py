@@ -284,6 +284,10 @@ class Trainer:
             raise ValueError(f"{policy.description}: its actor does not fit this configuration's (actor_hidden, condition_dim, gripper_action)") from None
         self.algorithm.obs_norm.load_state_dict(policy.obs_norm.state_dict())
         if self.algorithm.phi is not None and policy.phi is not None and tuple(policy.config.skill_input) == tuple(self.config.skill_input):
+            if tuple(policy.config.phi_hidden) != tuple(self.config.phi_hidden):
+                sizes = ",".join(map(str, policy.config.phi_hidden))
+                raise ValueError(f"{policy.description}: its phi has hidden layers ({sizes}), this configuration's "
+                                 f"{tuple(self.config.phi_hidden)}: add --set phi_hidden={sizes}")
             self.algorithm.phi.load_state_dict(policy.phi.module.state_dict())
 
     # --- checkpoints ------------------------------------------------------------------------------
