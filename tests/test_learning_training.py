@@ -311,9 +311,9 @@ def test_init_from_starts_a_new_run_from_a_policys_actor_normalizer_and_phi(tmp_
     run = tmp_path / "warm"
     args = ["train", "--steps", "64", "--threads", "1", "--out", str(run), "--no-progress", "--set", "n_envs=4", "--set", "rollout_steps=16",
             "--set", "minibatches=2", "--set", "phi_minibatches=2", "--set", "epochs=1", "--set", "skill_input=object_pos,object_quat", "--set", "lift_weight=3"]
-    assert main(args + ["--init-from", str(REPO / "policies" / "slim_pose" / "policy.pt")]) == 2  # its phi is 256 x 256
+    small_phi = args + ["--set", "phi_hidden=128,128", "--init-from", str(REPO / "policies" / "slim_pose" / "policy.pt")]
+    assert main(small_phi) == 2  # its phi is 256 x 256
     assert "add --set phi_hidden=256,256" in capsys.readouterr().err
-    args += ["--set", "phi_hidden=256,256"]
     assert main(args + ["--init-from", str(REPO / "policies" / "slim_pose" / "policy.pt")]) == 0
     state = load_checkpoint(run)
     assert TrainConfig.from_json(state["config"]).init_from.endswith("slim_pose/policy.pt") and state["env_steps"] == 64
@@ -323,7 +323,7 @@ def test_init_from_starts_a_new_run_from_a_policys_actor_normalizer_and_phi(tmp_
     z = sample_skills(4, np.random.default_rng(0))
     np.testing.assert_array_equal(fresh.policy().act(obs, z), source.act(obs, z))  # actor and normalizer copied
     assert fresh.algorithm.phi is not None and not torch.equal(fresh.algorithm.phi.net[0].weight, source.phi.module.net[0].weight)  # full-state phi: other inputs, not copied
-    posed = Trainer(get_config("slim", **TINY, skill_input=("object_pos", "object_quat"), phi_hidden=(256, 256)), tmp_path / "posed", seed=0, threads=1)
+    posed = Trainer(get_config("slim", **TINY, skill_input=("object_pos", "object_quat")), tmp_path / "posed", seed=0, threads=1)
     posed.warm_start(source)
     np.testing.assert_allclose(posed.policy().phi(obs), source.phi(obs), atol=1e-6)
     capsys.readouterr()

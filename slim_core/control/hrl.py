@@ -59,7 +59,6 @@ def downstream_config(task: str, skills_path: str | Path | None, **overrides) ->
         n_envs=16 if hrl else 64,
         rollout_steps=16 if hrl else 64,
         init_log_std=0.0 if hrl else -0.5,
-        critic_hidden=(256, 256),  # as the shipped HRL policies were trained (before the skills' default shrank)
     )
     return dataclasses.replace(base, **overrides)
 

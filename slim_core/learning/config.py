@@ -110,8 +110,7 @@ class TrainConfig:
     lift_weight: float = 1.0
     """phi sees the cube's height (object_pos z) multiplied by this: LSD's 1-Lipschitz metric then
     counts a lift as this many times a push of the same length; 1 = the plain state metric"""
-    phi_hidden: tuple[int, ...] = (128, 128)
-    """phi's (or the discriminator's) hidden layers; 128 x 128 since 2026-12-18: see ``critic_hidden``"""
+    phi_hidden: tuple[int, ...] = (256, 256)
     phi_lr: float = 1e-3
     """phi / discriminator step size: 1e-4 left phi near its initialization for the first hundreds
     of iterations (discovery reward ~1e-4), with only a few steps per PPO iteration"""
@@ -121,10 +120,9 @@ class TrainConfig:
 
     # --- PPO ---
     actor_hidden: tuple[int, ...] = (256, 256)
-    critic_hidden: tuple[int, ...] = (128, 128)
-    """each critic's hidden layers. 128 x 128 (with phi's) learnt the shipped recipe as well as
-    256 x 256 did, within seed noise (2 seeds at 2.87M steps), for 0.54-0.59 of the update's time:
-    README, *Smaller critics and phi*. The actor stays 256 x 256: all-128 learnt less on one seed"""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """each critic's hidden layers. 128 x 128 (with ``phi_hidden``) halves the update's time but
+    learnt the shipped recipe 2-5 coverage cells worse on each of 3 seeds: README, *Smaller critics and phi*"""
     init_log_std: float = -0.5
     """initial log std of the Gaussian arm action"""
     gamma: float = 0.99
