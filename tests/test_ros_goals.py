@@ -40,7 +40,7 @@ def graph(tmp_path_factory):
     graph = start_graph({
         "panda_sim": {"real_time_factor": 1.0, "seed": 1, "episode_steps": 100_000},
         "skill_executor": {"policy_path": policy},
-        "safety_monitor": {},
+        "safety_monitor": {"policy_path": policy},
         "hrl_controller": {"policy_path": policy, "steps_per_selection": 5},
         "waypoint_planner": {"waypoint_timeout_s": TIMEOUT_S},
         "recorder": {"output_dir": str(folder / "bag")},

@@ -85,5 +85,9 @@ def test_slim_ros_follow_in_lockstep_is_slim_eval_trajectories_with_the_monitor(
     # the last step (no command answers the final state: it takes the verdict before).
     np.testing.assert_array_equal(run.unsafe[:-1], row.rollout.unsafe[0, steps][:-1])
     # The monitor decided every command as in the rollout, and on no other (nothing stepped before or after the plan).
-    decisions = [v.value for _, msg in BagReader(bag).decoded(rec.SAFETY) for s in msg.status for v in s.values if v.key == "decision"]
-    assert decisions == list(row.rollout.monitor_decisions[0, steps])
+    values = [{v.key: v.value for v in s.values} for _, msg in BagReader(bag).decoded(rec.SAFETY) for s in msg.status
+              if s.name == "safety_monitor/decision"]
+    assert [v["decision"] for v in values] == list(row.rollout.monitor_decisions[0, steps])
+    # Most commands came as the monitor had predicted while the world stepped: judged before they arrived
+    # (the first, each new skill and each one after a clamp are judged on arrival).
+    assert sum(v["judged_ahead"] == "true" for v in values) >= 0.75 * len(values)

@@ -407,3 +407,72 @@ def test_a_finger_pushed_in_by_the_table_is_predicted_with_the_opening_split_eve
     assert tool_turn(decision.action) <= CONFIG.safety.ee_angular_speed_max * monitor.config.speed_fraction
     with pytest.raises(ValueError, match="finger_pos must be"):  # the fingers must add up to the observed opening
         world.set_observed_state(np.arange(1), FINGER_ON_TABLE[None], finger_pos=np.array([[FINGER_STROKE, 0.0]]))
+
+
+def test_a_command_judged_ahead_gets_the_decision_it_would_get_on_arrival():
+    """The monitor judges the executor's next command while the robot steps; a command that arrives as
+    predicted is forwarded on that judgment, and every decision equals a monitor that judges on arrival."""
+    policy = SkillPolicy.load(default_policy_path())
+    z = sample_skills(1, np.random.default_rng(3), 0.0)
+    act = lambda obs: policy.act(obs[None], z)[0]  # noqa: E731 - the executor's command for an observation
+    ahead, on_arrival = SafetyMonitor(CONFIG), SafetyMonitor(CONFIG)
+    world = PandaWorld(CONFIG, n_envs=1, seed=7)
+    kept, was_kept = 0, False
+    for _ in range(40):
+        obs, gripper = world.observe()[0], world.gripper_state()[0]
+        command = act(obs)
+        ahead.observe(obs, gripper)
+        on_arrival.observe(obs, gripper)
+        decision, reference = ahead.decide(command), on_arrival.decide(command)
+        assert (decision.kind, decision.fired) == (reference.kind, reference.fired)
+        np.testing.assert_array_equal(decision.action, reference.action)
+        # Every kept forecast came true: the world went where the twin predicted, the policy sent what it said.
+        assert decision.judged_ahead == was_kept
+        world.step(decision.action[None])
+        was_kept = ahead.judge_ahead(decision.action, act)  # kept only for a command forwarded unchanged
+        kept += was_kept
+    assert kept >= 30
+
+
+def test_a_command_or_state_other_than_the_predicted_is_judged_on_arrival():
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    monitor = SafetyMonitor(CONFIG)
+    gentle = np.array([0.1, 0, 0, 0, 0, 0, -1.0])
+    monitor.observe(world.observe()[0], world.gripper_state()[0])
+    assert monitor.decide(gentle).kind == FORWARD
+    assert monitor.judge_ahead(gentle, lambda obs: gentle)
+    world.step(gentle[None])
+    obs, gripper = world.observe()[0], world.gripper_state()[0]
+    monitor.observe(obs, gripper)
+    assert monitor.decide(gentle).judged_ahead
+    # Another command from the predicted state: judged when it comes (this one is clamped).
+    diagonal = np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])
+    decision = monitor.decide(diagonal)
+    assert not decision.judged_ahead and decision.kind == CLAMP
+    # The predicted command from another state (a reset world; a state off by more than the tolerance).
+    other = PandaWorld(CONFIG, n_envs=1, seed=5)
+    monitor.observe(other.observe()[0], other.gripper_state()[0])
+    assert not monitor.decide(gentle).judged_ahead
+    nudged = obs.copy()
+    OBS.get(nudged, "joint_vel")[0] += 1e-6
+    monitor.observe(nudged, gripper)
+    assert not monitor.decide(gentle).judged_ahead
+    monitor.observe(obs, gripper)
+    assert monitor.decide(gentle).judged_ahead
+    # Without the robot's gripper state there is no one state to predict from.
+    monitor.observe(obs)
+    assert not monitor.judge_ahead(gentle, lambda o: gentle) and not monitor.decide(gentle).judged_ahead
+
+
+def test_a_forecast_command_that_would_be_clamped_is_not_kept():
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    monitor = SafetyMonitor(CONFIG)
+    hold = hold_action(False)
+    diagonal = np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])
+    monitor.observe(world.observe()[0], world.gripper_state()[0])
+    assert not monitor.judge_ahead(hold, lambda obs: diagonal)
+    assert not monitor.judge_ahead(hold, lambda obs: None)  # no skill running: nothing to judge
+    world.step(hold[None])
+    monitor.observe(world.observe()[0], world.gripper_state()[0])
+    decision = monitor.decide(diagonal)
+    assert decision.kind == CLAMP and not decision.judged_ahead

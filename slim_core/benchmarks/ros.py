@@ -60,7 +60,8 @@ def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: fl
 
     stats = log_dir / "stats.json"
     overrides = {**overrides, "panda_sim": {**overrides.get("panda_sim", {}), "stats_path": str(stats)}}
-    node_stats = {"skill_executor": log_dir / "executor.json", "hrl_controller": log_dir / "controller.json"}
+    node_stats = {"skill_executor": log_dir / "executor.json", "hrl_controller": log_dir / "controller.json",
+                  "safety_monitor": log_dir / "monitor.json"}
     for node, path in node_stats.items():
         if node in nodes:
             overrides[node] = {**overrides.get(node, {}), "stats_path": str(path)}
@@ -79,7 +80,7 @@ def _measure(log_dir: Path, nodes: tuple[str, ...], overrides: dict, seconds: fl
     result = json.loads(stats.read_text())
     for path in node_stats.values():
         if path.exists():
-            result.update({k: v for k, v in json.loads(path.read_text()).items() if k.startswith(("policy", "goal"))})
+            result.update({k: v for k, v in json.loads(path.read_text()).items() if k.startswith(("policy", "goal", "monitor"))})
     return result
 
 
@@ -162,7 +163,7 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     # 100 points 10 cm apart, 0.25 s each: a new goal at least every 5 steps, for longer than the run.
     timeout_s = max(0.25, (warmup + seconds) / 80)
     zigzag = ";".join(f"0.5,{0.05 if k % 2 else -0.05},0.025" for k in range(100))
-    goals = _measure(root / "goals", GOAL_GRAPH, {"skill_executor": policy, "hrl_controller": policy,
+    goals = _measure(root / "goals", GOAL_GRAPH, {"skill_executor": policy, "hrl_controller": policy, "safety_monitor": policy,
                                                   "waypoint_planner": {"waypoint_timeout_s": timeout_s}},
                      seconds, warmup, priority, send=("waypoints", zigzag))
     print(f"[2/5] real-time graph, priority {priority}, {seconds:g} s ...", file=sys.stderr, flush=True)

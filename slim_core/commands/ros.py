@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
         "panda_sim": {"real_time_factor": args.real_time_factor, "stats_path": str(stats_path)},
         "skill_executor": {"policy_path": args.policy, **({"initial_skill": list(args.skill)} if args.skill else {})},
         "hrl_controller": {"policy_path": args.policy},  # the controller's phi belongs to the skills the executor runs
+        "safety_monitor": {"policy_path": args.policy},  # judges ahead what the executor will send
     }
     nodes = SKILL_GRAPH if args.skills_only else GOAL_GRAPH
     if args.record:
@@ -193,7 +194,7 @@ def follow(args: argparse.Namespace) -> int:
         "panda_sim": {"real_time_factor": 1.0 if args.real_time else 0.0, "seed": args.seed, "episode_steps": 0,
                       "n_cubes": N_CUBES if arrangement else 1, "lockstep": not args.real_time, "publish_clock": not args.real_time},
         "skill_executor": {**policy, **lockstep},
-        "safety_monitor": lockstep,
+        "safety_monitor": {**policy, **lockstep},
         "hrl_controller": {**policy, "steps_per_selection": args.steps_per_selection, **lockstep},
         "waypoint_planner": {"waypoint_timeout_s": args.steps_per_point / CONTROL_HZ, **sim_time},
         "recorder": {"output_dir": str(bag)},

@@ -137,6 +137,12 @@ def arm_command(stamp_ns: int, action: np.ndarray, frame_id: str = WORLD_FRAME) 
     return {"header": header(stamp_ns, frame_id), "axes": arm.astype(np.float32), "buttons": [int(close)]}
 
 
+def transmitted_action(action: np.ndarray) -> np.ndarray:
+    """The (7,) action a receiver parses from ``arm_command(..., action)``: the arm rounded to float32, the gripper +-1."""
+    arm, close = action_to_command(action)
+    return command_to_action(arm.astype(np.float32), bool(close))
+
+
 def skill(z: np.ndarray) -> Msg:
     return float64_array(z, (("z", len(z)),))  # len(z) is the skill dimension (6)
 

@@ -27,10 +27,19 @@ push, a joint inside its margin). There, a trajectory counts as safe for that co
 when it goes no deeper than the state is now, so the arm can always be driven back.
 Anything the monitor cannot judge (no observation, NaN, a wrong shape, a prediction that
 comes out non-finite) is replaced by a hold: it fails closed.
+
+Judging ahead (``SafetyMonitor.judge_ahead``): the prediction need not wait for the command. Once
+a command is sent, the monitor predicts the next observation (the sent command played for one
+control step from the reported state), asks the executor's policy for the command it will send
+there, and judges that command with the same rollouts, before either arrives. When the
+observation and then the command come as predicted (within ``AHEAD_STATE_TOLERANCE`` and
+``AHEAD_COMMAND_TOLERANCE``), the command is forwarded at once on that judgment; anything else
+(a new skill, a reset, a command the forecast would clamp) is judged when it arrives, as always.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import mujoco
@@ -61,6 +70,13 @@ _FINGER_SETPOINT_TOLERANCE = 1e-3
 # An opening that one finger at an end of its stroke would leave the other this much (m) or more
 # away from half of it: the split between the fingers, which the observation lacks, is predicted too.
 _FINGER_SPLIT_TOLERANCE = 1e-3
+# A command judged ahead stands for the one that arrives when the observation is within this of the
+# predicted state (every value and the gripper state's: m, rad, m/s) and the command within the command
+# tolerance (normalized action units, far below float32's rounding of a transmitted command at 1: 6e-8).
+# The twin's one-step prediction from the reported state met the world within 2e-12 on the shipped
+# policy (800 steps, contacts included): both are orders of magnitude inside the margins (2 mm, 0.01 rad).
+AHEAD_STATE_TOLERANCE = 1e-9
+AHEAD_COMMAND_TOLERANCE = 1e-6
 # A reported gripper state whose fingers sum this far (m, m/s) from the observed opening and its rate
 # belongs to another state: refused like a tool pose off the joints' kinematics.
 _GRIPPER_STATE_TOLERANCE = 1e-9
@@ -344,6 +360,8 @@ class Decision:
     """constraints the requested command's trajectory would have violated (tightened)."""
     reason: str = ""
     """why the command could not be judged at all (then it is replaced), else empty."""
+    judged_ahead: bool = False
+    """forwarded on the judgment made before it arrived (``SafetyMonitor.judge_ahead``)."""
 
     @property
     def unsafe_now(self) -> bool:
@@ -357,6 +375,22 @@ class _Observed:
     depth: dict[str, float] = field(default_factory=dict)
     gripper: np.ndarray | None = None
     """(5,) ``GRIPPER_STATE`` as the robot reported it, or None: then predicted every way (``_finger_variants``)."""
+
+
+@dataclass(frozen=True)
+class _Ahead:
+    """A command judged before it arrived: the predicted state and command, and what its trajectory fired."""
+
+    obs: np.ndarray
+    gripper: np.ndarray
+    action: np.ndarray
+    fired: tuple[str, ...]
+
+    def stands_for(self, observed: _Observed, action: np.ndarray) -> bool:
+        return (observed.gripper is not None
+                and np.max(np.abs(observed.obs - self.obs)) <= AHEAD_STATE_TOLERANCE
+                and np.max(np.abs(observed.gripper - self.gripper)) <= AHEAD_STATE_TOLERANCE
+                and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE)
 
 
 class SafetyMonitor:
@@ -379,6 +413,7 @@ class SafetyMonitor:
         self._requested = self._predictors[1]
         self._self_collision = SelfCollisionChecker(self._requested.world.model)
         self._observed: _Observed | None = None
+        self._ahead: _Ahead | None = None
 
     @classmethod
     def for_world(cls, world_config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
@@ -422,11 +457,15 @@ class SafetyMonitor:
         if mismatch > _POSE_TOLERANCE:
             raise ValueError(f"observation is not a state of this robot: its tool pose is {mismatch:.3g} away from "
                              "where its joint angles put the tool")
+        self._observed = self._state(obs, gripper)
+        return self._observed.current
+
+    def _state(self, obs: np.ndarray, gripper: np.ndarray | None) -> _Observed:
+        """What commands are judged against in the (42,) state: its indicator and its depths."""
         current = {name: bool(v[0]) for name, v in
                    self._checker.evaluate(obs[None], self._self_collision(OBS.get(obs, "joint_pos"))).items()}
         depth = {name: float(d[0]) for name, d in self._requested.depth(obs[None]).items()}
-        self._observed = _Observed(obs, current, depth, gripper)
-        return current
+        return _Observed(obs, current, depth, gripper)
 
     @staticmethod
     def _checked_gripper(obs: np.ndarray, gripper: np.ndarray) -> np.ndarray:
@@ -449,6 +488,42 @@ class SafetyMonitor:
             return self._hold(close, {}, (), "no valid observation to judge the command against")
         if action.shape != (ACTION_DIM,) or not np.all(np.isfinite(action)):
             return self._hold(close, observed.current, (), f"command is not {ACTION_DIM} finite values")
+        ahead = self._ahead
+        if ahead is not None and ahead.stands_for(observed, action):
+            return Decision(FORWARD, action.copy(), 1.0, observed.current, ahead.fired, judged_ahead=True)
+        return self._decide(observed, action, close)
+
+    def judge_ahead(self, sent: np.ndarray, next_command: Callable[[np.ndarray], np.ndarray | None]) -> bool:
+        """Off the command path, once the (7,) action ``sent`` has gone to the robot: predict the next
+        observation (``sent`` played for one control step from the observed state), ask ``next_command``
+        (the executor's policy) for the command it will send there, and judge that command now. ``decide``
+        then forwards it at once when the next observation and command arrive as predicted. Only a
+        command that would be forwarded unchanged is kept; True when one is.
+
+        Needs the robot's gripper state (without it the fingers are not one state to predict from)."""
+        self._ahead = None
+        observed = self._observed
+        sent = np.asarray(sent, dtype=np.float64)
+        if observed is None or observed.gripper is None or sent.shape != (ACTION_DIM,) or not np.all(np.isfinite(sent)):
+            return False
+        twin, gripper = self._requested.world, observed.gripper
+        twin.set_observed_state(self._requested._rows, observed.obs[None], GRIPPER_STATE.get(gripper, "finger_setpoint")[:1],
+                                GRIPPER_STATE.get(gripper, "finger_pos")[None], GRIPPER_STATE.get(gripper, "finger_vel")[None])
+        obs, next_gripper = twin.step(sent[None]).obs[0].copy(), twin.gripper_state()[0].copy()
+        if not (np.all(np.isfinite(obs)) and np.all(np.isfinite(next_gripper))):
+            return False
+        command = next_command(obs)
+        if command is None:
+            return False
+        command = np.asarray(command, dtype=np.float64)
+        if command.shape != (ACTION_DIM,) or not np.all(np.isfinite(command)):
+            return False
+        decision = self._decide(self._state(obs, next_gripper), command, bool(command[GRIPPER] > 0))
+        if decision.kind == FORWARD:
+            self._ahead = _Ahead(obs, next_gripper, command, decision.fired)
+        return self._ahead is not None
+
+    def _decide(self, observed: _Observed, action: np.ndarray, close: bool) -> Decision:
         unsafe, fired = self._judge(observed, action[None])
         names = tuple(name for name in (*CONSTRAINTS, "braking") if fired[name][0])
         if not unsafe[0]:

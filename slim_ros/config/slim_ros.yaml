@@ -30,7 +30,10 @@ safety_monitor:
     command_max_age_s: 0.25
     command_frames: ["world"]
     clamp_levels: 11
+    judge_ahead: true           # judge the executor's next command while the robot steps (README, ROS *Speed*)
+    policy_path: ""             # the skill_executor's policy (judging ahead); empty = policies/slim/policy.pt
     lockstep: false             # true: judge each request against its own observation, no watchdog holds
+    stats_path: ""
 
 hrl_controller:
   ros__parameters:

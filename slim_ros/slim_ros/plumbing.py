@@ -143,14 +143,15 @@ def ready_when_matched(node: Node, endpoints: list, message: str) -> None:
     timer = node.create_timer(0.02, check, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
-def report_timings(node: Node, name: str, seconds: list[float], count_key: str, path: str, label: str) -> None:
-    """ms percentiles of ``seconds`` as ``{name}_ms_p50/_p90/_max`` (+ their count): logged, and
-    written as JSON to ``path`` when one is given (benchmarks read it on shutdown)."""
+def report_timings(node: Node, name: str, seconds: list[float], count_key: str, path: str, label: str,
+                   extra: Mapping[str, float] | None = None) -> None:
+    """ms percentiles of ``seconds`` as ``{name}_ms_p50/_p90/_max`` (+ their count and ``extra``): logged,
+    and written as JSON to ``path`` when one is given (benchmarks read it on shutdown)."""
     if not seconds:
         return
     ms = np.asarray(seconds) * 1e3
     summary = {f"{name}_ms_p50": float(np.percentile(ms, 50)), f"{name}_ms_p90": float(np.percentile(ms, 90)),
-               f"{name}_ms_max": float(ms.max()), count_key: len(ms)}
+               f"{name}_ms_max": float(ms.max()), count_key: len(ms), **(extra or {})}
     if path:
         Path(path).write_text(json.dumps(summary, indent=2))
     node.get_logger().info(f"{label}: {json.dumps(summary)}")

@@ -5,6 +5,10 @@ that the state one control step ahead stays safe under the training indicator I(
 (``slim_core.runtime.monitor``). Publishes the indicator of the observed state and the
 decision on /slim/safety; holds the arm when requests stop arriving.
 
+With ``judge_ahead`` it judges the executor's next command while the robot steps (``SafetyMonitor.judge_ahead``:
+the same policy file as skill_executor, and the skill on /slim/skill): a command that arrives as predicted is
+forwarded without waiting for its rollouts.
+
 With ``lockstep`` (``slim_core.runtime.lockstep``) it judges each request against the observation
 it answers (same stamp; a request that overtook its observation waits for it), takes a
 republished observation once, and sends no watchdog holds: the simulator waits for the answer.
@@ -13,18 +17,23 @@ republished observation once, and sends no watchdog holds: the simulator waits f
 from __future__ import annotations
 
 import sys
+import time
+from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, Joy
+from std_msgs.msg import Float64MultiArray
 
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
+from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
 from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, observation_parts
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, stamp_ns, to_msg
+from slim_ros.plumbing import (Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, report_timings, run,
+                               stamp_ns, to_msg)
 
 DECISION_STATUS = "safety_monitor/decision"
 _LEVEL = {FORWARD: m.OK, CLAMP: m.WARN}
@@ -47,6 +56,12 @@ class SafetyMonitorNode(Node):
                            "watchdog holds (deterministic; needs panda_sim's lockstep and use_sim_time)")
         observation_source = declare("observation_source", "panda_sim", "the only node whose /slim/observation is "
                                      "used (any other publisher on the topic holds the arm and is reported)")
+        judge_ahead = declare("judge_ahead", True, "judge the executor's next command while the robot steps, so one that "
+                              "arrives as predicted is forwarded at once (needs skill_executor's deterministic policy)")
+        policy_path = declare("policy_path", "", "the skill_executor's policy file, for judging ahead; empty = the shipped "
+                              "policies/slim/policy.pt")
+        self.stats_path = declare("stats_path", "", "write decision times (ms percentiles) and the share judged ahead "
+                                  "as JSON here on shutdown")
 
         config = WorldConfig(control_hz=control_hz)
         self.monitor = SafetyMonitor.for_world(config, clamp_levels)
@@ -59,6 +74,9 @@ class SafetyMonitorNode(Node):
         self.lockstep = lockstep
         self.waiting_request: tuple[int, object, str] | None = None  # lockstep: (stamp, action, frame) ahead of its observation
         self.report = Reporter(self)
+        self.decide_s: list[float] = []
+        self.judged_ahead = 0
+        self.forecaster = self._forecaster(policy_path) if judge_ahead else None
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
         self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
@@ -66,10 +84,33 @@ class SafetyMonitorNode(Node):
         self.observation_source.subscription = self.create_subscription(
             JointState, rec.OBSERVATION, guarded(self.on_observation, self.failed), qos(rec.OBSERVATION))
         self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
+        if self.forecaster is not None:
+            self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, self.failed), qos(rec.SKILL))
         if not lockstep:
             self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
         holding = "lockstep: no watchdog" if lockstep else f"hold after {timeout_s:g} s without commands"
-        self.get_logger().info(f"safety_monitor ready: {holding}")
+        ahead = f", judging ahead with {self.forecaster.policy.description}" if self.forecaster else ""
+        self.get_logger().info(f"safety_monitor ready: {holding}{ahead}")
+
+    def _forecaster(self, policy_path: str) -> SkillExecutor | None:
+        import torch  # only for judging ahead: without it the monitor needs no torch
+
+        from slim_core.learning.policy import SkillPolicy, default_policy_path
+
+        path = Path(policy_path) if policy_path else default_policy_path()
+        if not path.exists():
+            if policy_path:
+                raise FileNotFoundError(f"policy_path {path} does not exist")
+            self.get_logger().warning(f"no shipped policy at {path}: every command is judged when it arrives")
+            return None
+        torch.set_num_threads(1)
+        return SkillExecutor(SkillPolicy.load(path))
+
+    def on_skill(self, msg: Float64MultiArray) -> None:
+        try:
+            self.forecaster.set_skill(msg.data)
+        except InvalidMessage:
+            self.forecaster.set_skill([])  # skill_executor reports it; nothing to predict until a good one
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -113,13 +154,31 @@ class SafetyMonitorNode(Node):
             self.report(m.WARN, "no fresh observation from the simulator: cannot judge commands, holding")
             self.send(stamp, hold_action(self.close_gripper))
             return
+        began = time.perf_counter()
         decision = self.monitor.decide(action)
         self.close_gripper = bool(decision.action[-1] > 0)
         # Keep the request's stamp: downstream, staleness refers to the observation it answers.
         self.send(stamp, decision.action, frame_id)
+        self.decide_s.append(time.perf_counter() - began)
+        self.judged_ahead += decision.judged_ahead
         self.publish_safety(self.observed_ns, decision)  # stamped with the state judged, as plain-Python bags are
         if decision.kind != FORWARD:  # every decision is on /slim/safety; the log gets at most one a second
             self.get_logger().warning(self.describe(decision), throttle_duration_sec=1.0)
+        if self.forecaster is not None:  # the command is out: the rest of the period is free for the next one
+            try:
+                self.monitor.judge_ahead(m.transmitted_action(decision.action), self.predicted_command)
+            except (ValueError, FloatingPointError) as error:  # the next command is judged when it arrives
+                self.report(m.WARN, f"could not judge the next command ahead: {error}")
+
+    def predicted_command(self, obs):
+        """The command skill_executor will send for ``obs``, as it arrives here (None without a skill)."""
+        action = self.forecaster.act(obs)
+        return None if action is None else m.transmitted_action(action)
+
+    def close(self) -> None:
+        ahead = {"monitor_judged_ahead_fraction": self.judged_ahead / max(len(self.decide_s), 1)}
+        report_timings(self, "monitor_graph_decide", self.decide_s, "monitor_graph_decisions", self.stats_path,
+                       "decisions (judge + send)", ahead)
 
     def on_watchdog(self) -> None:
         now = self.now_ns()
@@ -160,6 +219,7 @@ class SafetyMonitorNode(Node):
                 {"key": "decision", "value": decision.kind},
                 {"key": "scale", "value": f"{decision.scale:.3f}"},
                 {"key": "fired", "value": ",".join(decision.fired)},
+                {"key": "judged_ahead", "value": "true" if decision.judged_ahead else "false"},
             ],
         })
         self.pub_safety.publish(to_msg(DiagnosticArray, data))
