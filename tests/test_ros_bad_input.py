@@ -24,7 +24,7 @@ def graph():
         "safety_monitor": {"command_timeout_s": 0.25},
     })
     probe = graph.probe
-    graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 1, 10, "the executor on /slim/skill")
+    graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 2, 10, "executor and monitor on /slim/skill")
     graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 1, 10, "the monitor on the request topic")
     sim, monitor = graph.nodes["panda_sim"], graph.nodes["safety_monitor"]
     graph.spin_until(lambda: sim.command_source.subscription.get_publisher_count() >= 1, 10, "the monitor on /slim/arm_command")
@@ -187,6 +187,9 @@ def test_executor_loads_the_policy_file_it_is_given_and_refuses_a_missing_one(tm
 
 def test_a_failing_callback_holds_the_arm_and_is_reported(graph, monkeypatch):
     probe, monitor = graph.probe, graph.nodes["safety_monitor"]
+    # Only this test's requests: an executor command stamped after one of them would make it out of order.
+    probe.pub_skill.publish(float_array([]))
+    graph.spin_until(lambda: graph.nodes["skill_executor"].executor_core.skill is None, 5, "the executor to stop")
 
     def broken(action):
         raise RuntimeError("prediction blew up")

@@ -73,9 +73,9 @@ def path_msg(points, stamp_ns=0, frame_id="world") -> Path:
 
 
 def test_every_input_topic_matches_a_ros_default_qos_publisher(graph):
-    # Besides the recorder: waypoints: planner + controller; goal, skill: controller / executor + this
-    # test's probe; reset: sim (the planner hears resets on /slim/episode)
-    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 2, rec.RESET: 2, rec.SKILL: 3}
+    # Besides the recorder: waypoints: planner + controller; goal: controller + this test's probe; skill:
+    # executor, monitor (judging ahead) + the probe; reset: sim (the planner hears resets on /slim/episode)
+    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 2, rec.RESET: 2, rec.SKILL: 4}
     graph.spin_until(lambda: all(graph.pub[t].get_subscription_count() >= n for t, n in expected.items()), 10,
                      "every node's subscription to match")
     assert {t: graph.pub[t].get_subscription_count() for t in expected} == expected

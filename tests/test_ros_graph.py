@@ -32,7 +32,7 @@ def graph(tmp_path_factory):
     })
     graph.bag = bag
     probe = graph.probe
-    graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 2, 10, "executor and recorder on /slim/skill")
+    graph.spin_until(lambda: probe.pub_skill.get_subscription_count() >= 3, 10, "executor, monitor and recorder on /slim/skill")
     graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 2, 10, "monitor and recorder on the request topic")
     graph.spin_until(lambda: len(probe.observations) > 0, 10, "a first observation")
     graph.spin_until(lambda: graph.nodes["safety_monitor"].monitor.obs is not None, 10, "the monitor's first observation")

@@ -77,6 +77,7 @@ class SafetyMonitorNode(Node):
         self.decide_s: list[float] = []
         self.judged_ahead = 0
         self.forecaster = self._forecaster(policy_path) if judge_ahead else None
+        self.last_sent: tuple[int, object] | None = None  # (stamp of the state judged, the command sent for it)
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
         self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
@@ -111,6 +112,8 @@ class SafetyMonitorNode(Node):
             self.forecaster.set_skill(msg.data)
         except InvalidMessage:
             self.forecaster.set_skill([])  # skill_executor reports it; nothing to predict until a good one
+        if self.last_sent is not None and self.last_sent[0] == self.observed_ns:
+            self.judge_next(self.last_sent[1])  # a new skill since the last command: the next one is the new skill's
 
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -165,10 +168,15 @@ class SafetyMonitorNode(Node):
         if decision.kind != FORWARD:  # every decision is on /slim/safety; the log gets at most one a second
             self.get_logger().warning(self.describe(decision), throttle_duration_sec=1.0)
         if self.forecaster is not None:  # the command is out: the rest of the period is free for the next one
-            try:
-                self.monitor.judge_ahead(m.transmitted_action(decision.action), self.predicted_command)
-            except (ValueError, FloatingPointError) as error:  # the next command is judged when it arrives
-                self.report(m.WARN, f"could not judge the next command ahead: {error}")
+            self.last_sent = (self.observed_ns, m.transmitted_action(decision.action))
+            self.judge_next(self.last_sent[1])
+
+    def judge_next(self, sent) -> None:
+        """Judge the command skill_executor will send once ``sent`` has been played (``SafetyMonitor.judge_ahead``)."""
+        try:
+            self.monitor.judge_ahead(sent, self.predicted_command)
+        except (ValueError, FloatingPointError) as error:  # the next command is judged when it arrives
+            self.report(m.WARN, f"could not judge the next command ahead: {error}")
 
     def predicted_command(self, obs):
         """The command skill_executor will send for ``obs``, as it arrives here (None without a skill)."""
