@@ -459,6 +459,11 @@ def test_a_command_or_state_other_than_the_predicted_is_judged_on_arrival():
     assert not monitor.decide(gentle).judged_ahead
     monitor.observe(obs, gripper)
     assert monitor.decide(gentle).judged_ahead
+    spoofed = obs.copy()
+    OBS.get(spoofed, "ee_pos")[2] += 0.05  # near the predicted state, but its tool is not where its joints put it
+    with pytest.raises(ValueError, match="not a state of this robot"):
+        monitor.observe(spoofed, gripper)
+    assert monitor.decide(gentle).kind == REPLACE
     # Without the robot's gripper state there is no one state to predict from.
     monitor.observe(obs)
     assert not monitor.judge_ahead(gentle, lambda o: gentle) and not monitor.decide(gentle).judged_ahead

@@ -386,11 +386,13 @@ class _Ahead:
     action: np.ndarray
     fired: tuple[str, ...]
 
+    def predicts(self, obs: np.ndarray, gripper: np.ndarray | None) -> bool:
+        """The (42,) observation and (5,) gripper state are the predicted state's, within the tolerance."""
+        return (gripper is not None and np.max(np.abs(obs - self.obs)) <= AHEAD_STATE_TOLERANCE
+                and np.max(np.abs(gripper - self.gripper)) <= AHEAD_STATE_TOLERANCE)
+
     def stands_for(self, observed: _Observed, action: np.ndarray) -> bool:
-        return (observed.gripper is not None
-                and np.max(np.abs(observed.obs - self.obs)) <= AHEAD_STATE_TOLERANCE
-                and np.max(np.abs(observed.gripper - self.gripper)) <= AHEAD_STATE_TOLERANCE
-                and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE)
+        return self.predicts(observed.obs, observed.gripper) and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE
 
 
 class SafetyMonitor:
@@ -453,7 +455,10 @@ class SafetyMonitor:
             raise ValueError(f"observation must be {OBS_DIM} finite values, got shape {obs.shape}")
         if gripper is not None:
             gripper = self._checked_gripper(obs, gripper)
-        mismatch = self._requested.pose_mismatch(obs)
+        # A state the twin predicted has its tool where its joints put it (within the state tolerance): no
+        # forward kinematics to check, the larger part of this call's time.
+        predicted = self._ahead is not None and self._ahead.predicts(obs, gripper)
+        mismatch = 0.0 if predicted else self._requested.pose_mismatch(obs)
         if mismatch > _POSE_TOLERANCE:
             raise ValueError(f"observation is not a state of this robot: its tool pose is {mismatch:.3g} away from "
                              "where its joint angles put the tool")
