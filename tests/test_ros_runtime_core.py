@@ -272,3 +272,40 @@ def test_readme_topic_table_is_the_graph_table():
     assert graph_table() in readme, "README's ROS 2 runtime table is stale: paste slim_core.runtime.topics.graph_table()"
 
 
+
+
+def test_the_executor_acts_ahead_with_the_command_the_policy_gives_the_observed_state():
+    """Prepared from the sent command while the robot steps, the action for the next observation is the
+    one the policy computes on that observation; another state or another skill is computed afresh."""
+    from slim_core.learning.policy import SkillPolicy, default_policy_path
+    from slim_core.runtime.ahead import OneStepAhead
+    from slim_core.runtime.executor import SkillExecutor
+
+    policy = SkillPolicy.load(default_policy_path())
+    config = WorldConfig(episode_steps=1000)
+    ahead = SkillExecutor(policy, ahead=OneStepAhead.for_world(config))
+    plain = SkillExecutor(policy)
+    world = PandaWorld(config, n_envs=1, seed=4)
+    for executor in (ahead, plain):
+        executor.set_skill([0.3, -0.5, 0.1, 0.2, 0.0, 0.4])
+    for step in range(12):
+        obs, gripper = world.observe()[0], world.gripper_state()[0]
+        action = ahead.act(obs, gripper)
+        np.testing.assert_array_equal(action, plain.act(obs))
+        assert ahead.acted_ahead == step  # every step after the first was ready when its observation came
+        world.step(action[None])
+        assert ahead.prepare(obs, gripper, action)
+    # A new skill after the command went out: prepared again for it.
+    ahead.set_skill([1.0, 0, 0, 0, 0, 0])
+    plain.set_skill([1.0, 0, 0, 0, 0, 0])
+    obs, gripper = world.observe()[0], world.gripper_state()[0]
+    np.testing.assert_array_equal(ahead.act(obs, gripper), plain.act(obs))
+    assert ahead.acted_ahead == 12
+    # Another state than the predicted one, or no gripper state: computed on arrival.
+    other = PandaWorld(config, n_envs=1, seed=9)
+    np.testing.assert_array_equal(ahead.act(other.observe()[0], other.gripper_state()[0]), plain.act(other.observe()[0]))
+    ahead.prepare(obs, gripper, np.zeros(7))
+    ahead.act(obs)
+    assert ahead.acted_ahead == 12
+    # A sampling executor never acts ahead.
+    assert not SkillExecutor(policy, deterministic=False, ahead=OneStepAhead.for_world(config)).prepare(obs, gripper, np.zeros(7))

@@ -154,7 +154,8 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     require_confinement("slim bench ros")
     root = Path(tempfile.mkdtemp(prefix="slim-bench-ros-"))
     os.environ.setdefault("ROS_HOME", str(root / "ros_home"))
-    skill = {"skill_executor": {"initial_skill": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]}}
+    initial_skill = {"initial_skill": [1.0, 0.0, 0.0, 0.0, 0.0, 0.0]}
+    skill = {"skill_executor": initial_skill, "safety_monitor": initial_skill}
     graph_nodes = ("panda_sim", "skill_executor", "safety_monitor")
 
     print(f"[1/5] real-time graph with the goal layer following a trajectory, priority {priority}, {seconds:g} s ...",
@@ -189,6 +190,9 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "goal_to_skill_latency_ms_p50": goals.get("goal_to_skill_latency_ms_p50"),
         "goal_to_skill_latency_ms_p90": goals.get("goal_to_skill_latency_ms_p90"),
         "goals": goals.get("goals", 0),
+        "goal_layer_judged_ahead_fraction": goals.get("monitor_judged_ahead_fraction"),
+        "goal_layer_monitor_decide_ms_p50": goals.get("monitor_graph_decide_ms_p50"),
+        "goal_layer_monitor_decide_ms_p90": goals.get("monitor_graph_decide_ms_p90"),
         "goal_to_skill_target_met": goals.get("goal_to_skill_latency_ms_p90", float("inf")) < 1e3 / requested,
         "goal_layer_rate_target_met": abs(goals["control_rate_hz"] - requested) <= TARGET_RATE_TOLERANCE * requested,
         "goal_layer_latency_target_met": goals["obs_to_cmd_latency_ms_p90"] < TARGET_LATENCY_P90_MS,
@@ -201,6 +205,10 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "obs_to_cmd_latency_ms_p50": realtime["obs_to_cmd_latency_ms_p50"],
         "obs_to_cmd_latency_ms_p90": realtime["obs_to_cmd_latency_ms_p90"],
         "obs_to_cmd_latency_ms_max": realtime["obs_to_cmd_latency_ms_max"],
+        "judged_ahead_fraction": realtime.get("monitor_judged_ahead_fraction"),
+        "monitor_graph_decide_ms_p50": realtime.get("monitor_graph_decide_ms_p50"),
+        "monitor_graph_decide_ms_p90": realtime.get("monitor_graph_decide_ms_p90"),
+        "policy_acted_ahead_fraction": realtime.get("policy_acted_ahead_fraction"),
         "policy_inference_ms_p50": realtime["policy_inference_ms_p50"],
         "policy_inference_ms_p90": realtime["policy_inference_ms_p90"],
         "baseline_latency_ms_p50": baseline["obs_to_cmd_latency_ms_p50"],
@@ -212,6 +220,7 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "sim_realtime_factor": lockstep["sim_realtime_factor"],
         "unthrottled_control_rate_hz": lockstep["control_rate_hz"],
         "unthrottled_latency_ms_p50": lockstep["obs_to_cmd_latency_ms_p50"],
+        "unthrottled_judged_ahead_fraction": lockstep.get("monitor_judged_ahead_fraction"),
         "bare_world_realtime_factor": bare,
         "sim_realtime_factor_ratio_vs_bare": lockstep["sim_realtime_factor"] / bare,
         **decisions,

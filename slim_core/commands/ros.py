@@ -92,11 +92,12 @@ def run(args: argparse.Namespace) -> int:
 
     log_dir = Path(args.log_dir)
     stats_path = log_dir / "panda_sim_stats.json"
+    skill = {"initial_skill": list(args.skill)} if args.skill else {}
     overrides = {
         "panda_sim": {"real_time_factor": args.real_time_factor, "stats_path": str(stats_path)},
-        "skill_executor": {"policy_path": args.policy, **({"initial_skill": list(args.skill)} if args.skill else {})},
+        "skill_executor": {"policy_path": args.policy, **skill},
         "hrl_controller": {"policy_path": args.policy},  # the controller's phi belongs to the skills the executor runs
-        "safety_monitor": {"policy_path": args.policy},  # judges ahead what the executor will send
+        "safety_monitor": {"policy_path": args.policy, **skill},  # judges ahead what the executor will send
     }
     nodes = SKILL_GRAPH if args.skills_only else GOAL_GRAPH
     if args.record:

@@ -32,8 +32,8 @@ Judging ahead (``SafetyMonitor.judge_ahead``): the prediction need not wait for 
 a command is sent, the monitor predicts the next observation (the sent command played for one
 control step from the reported state), asks the executor's policy for the command it will send
 there, and judges that command with the same rollouts, before either arrives. When the
-observation and then the command come as predicted (within ``AHEAD_STATE_TOLERANCE`` and
-``AHEAD_COMMAND_TOLERANCE``), the command is forwarded at once on that judgment; anything else
+observation and then the command come as predicted (within ``slim_core.runtime.ahead.STATE_TOLERANCE``
+and ``AHEAD_COMMAND_TOLERANCE``), the command is forwarded at once on that judgment; anything else
 (a new skill, a reset, a command the forecast would clamp) is judged when it arrives, as always.
 """
 
@@ -46,6 +46,7 @@ import mujoco
 import numpy as np
 
 from slim_core.layout import ACTION_DIM, ARM, GRIPPER, GRIPPER_STATE, OBS, OBS_DIM
+from slim_core.runtime.ahead import OneStepAhead, Prediction, twin_config
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, SelfCollisionChecker
 from slim_core.world import model as panda
 from slim_core.world.osc import OscGains
@@ -70,12 +71,9 @@ _FINGER_SETPOINT_TOLERANCE = 1e-3
 # An opening that one finger at an end of its stroke would leave the other this much (m) or more
 # away from half of it: the split between the fingers, which the observation lacks, is predicted too.
 _FINGER_SPLIT_TOLERANCE = 1e-3
-# A command judged ahead stands for the one that arrives when the observation is within this of the
-# predicted state (every value and the gripper state's: m, rad, m/s) and the command within the command
-# tolerance (normalized action units, far below float32's rounding of a transmitted command at 1: 6e-8).
-# The twin's one-step prediction from the reported state met the world within 2e-12 on the shipped
-# policy (800 steps, contacts included): both are orders of magnitude inside the margins (2 mm, 0.01 rad).
-AHEAD_STATE_TOLERANCE = 1e-9
+# A command judged ahead stands for the one that arrives from the predicted state (``slim_core.runtime.ahead``)
+# when it is within this of the predicted command (normalized action units; float32's rounding of a
+# transmitted command is up to 6e-8): orders of magnitude inside the margins (2 mm, 0.01 rad).
 AHEAD_COMMAND_TOLERANCE = 1e-6
 # A reported gripper state whose fingers sum this far (m, m/s) from the observed opening and its rate
 # belongs to another state: refused like a tool pose off the joints' kinematics.
@@ -227,8 +225,7 @@ class BrakingPredictor:
 
     def __init__(self, config: WorldConfig, n_candidates: int, monitor: MonitorConfig) -> None:
         # The twin never ends an episode by itself, and judges with the tightened thresholds.
-        twin = replace(config, n_cubes=1, safety=monitor.limits(config.safety), episode_steps=2**62,
-                       terminate_on_object_off_table=False)
+        twin = replace(twin_config(config), safety=monitor.limits(config.safety))
         # A command and its second finger set point are too little physics to split over threads.
         self.world = PandaWorld(twin, n_envs=n_candidates, seed=0, n_threads=1 if n_candidates <= 2 else 0)
         self.monitor = monitor
@@ -381,18 +378,12 @@ class _Observed:
 class _Ahead:
     """A command judged before it arrived: the predicted state and command, and what its trajectory fired."""
 
-    obs: np.ndarray
-    gripper: np.ndarray
+    state: Prediction
     action: np.ndarray
     fired: tuple[str, ...]
 
-    def predicts(self, obs: np.ndarray, gripper: np.ndarray | None) -> bool:
-        """The (42,) observation and (5,) gripper state are the predicted state's, within the tolerance."""
-        return (gripper is not None and np.max(np.abs(obs - self.obs)) <= AHEAD_STATE_TOLERANCE
-                and np.max(np.abs(gripper - self.gripper)) <= AHEAD_STATE_TOLERANCE)
-
     def stands_for(self, observed: _Observed, action: np.ndarray) -> bool:
-        return self.predicts(observed.obs, observed.gripper) and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE
+        return self.state.matches(observed.obs, observed.gripper) and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE
 
 
 class SafetyMonitor:
@@ -413,6 +404,7 @@ class SafetyMonitor:
         self._predictors = {rows: BrakingPredictor(world_config, rows, config)
                             for k in {1, len(self.scales)} - {0} for rows in {k * v for v in (1, 2, 3, 6)}}
         self._requested = self._predictors[1]
+        self._next_state = OneStepAhead(self._requested.world)
         self._self_collision = SelfCollisionChecker(self._requested.world.model)
         self._observed: _Observed | None = None
         self._ahead: _Ahead | None = None
@@ -457,7 +449,7 @@ class SafetyMonitor:
             gripper = self._checked_gripper(obs, gripper)
         # A state the twin predicted has its tool where its joints put it (within the state tolerance): no
         # forward kinematics to check, the larger part of this call's time.
-        predicted = self._ahead is not None and self._ahead.predicts(obs, gripper)
+        predicted = self._ahead is not None and self._ahead.state.matches(obs, gripper)
         mismatch = 0.0 if predicted else self._requested.pose_mismatch(obs)
         if mismatch > _POSE_TOLERANCE:
             raise ValueError(f"observation is not a state of this robot: its tool pose is {mismatch:.3g} away from "
@@ -508,24 +500,18 @@ class SafetyMonitor:
         Needs the robot's gripper state (without it the fingers are not one state to predict from)."""
         self._ahead = None
         observed = self._observed
-        sent = np.asarray(sent, dtype=np.float64)
-        if observed is None or observed.gripper is None or sent.shape != (ACTION_DIM,) or not np.all(np.isfinite(sent)):
+        state = None if observed is None else self._next_state.predict(observed.obs, observed.gripper, sent)
+        if state is None:
             return False
-        twin, gripper = self._requested.world, observed.gripper
-        twin.set_observed_state(self._requested._rows, observed.obs[None], GRIPPER_STATE.get(gripper, "finger_setpoint")[:1],
-                                GRIPPER_STATE.get(gripper, "finger_pos")[None], GRIPPER_STATE.get(gripper, "finger_vel")[None])
-        obs, next_gripper = twin.step(sent[None]).obs[0].copy(), twin.gripper_state()[0].copy()
-        if not (np.all(np.isfinite(obs)) and np.all(np.isfinite(next_gripper))):
-            return False
-        command = next_command(obs)
+        command = next_command(state.obs)
         if command is None:
             return False
         command = np.asarray(command, dtype=np.float64)
         if command.shape != (ACTION_DIM,) or not np.all(np.isfinite(command)):
             return False
-        decision = self._decide(self._state(obs, next_gripper), command, bool(command[GRIPPER] > 0))
+        decision = self._decide(self._state(state.obs, state.gripper), command, bool(command[GRIPPER] > 0))
         if decision.kind == FORWARD:
-            self._ahead = _Ahead(obs, next_gripper, command, decision.fired)
+            self._ahead = _Ahead(state, command, decision.fired)
         return self._ahead is not None
 
     def _decide(self, observed: _Observed, action: np.ndarray, close: bool) -> Decision:

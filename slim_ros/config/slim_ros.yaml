@@ -18,6 +18,8 @@ skill_executor:
     policy_path: ""             # empty = policies/slim/policy.pt (untrained, loudly logged, if missing)
     initial_skill: [0.0]        # [0.0] = wait for /slim/skill
     deterministic: true
+    act_ahead: true             # compute the next command while the robot steps (README, ROS *Speed*)
+    control_hz: 20.0
     torch_threads: 1
     frame_id: "world"
     lockstep: false             # true: answer each observation after hrl_controller's verdict on it
@@ -32,6 +34,7 @@ safety_monitor:
     clamp_levels: 11
     judge_ahead: true           # judge the executor's next command while the robot steps (README, ROS *Speed*)
     policy_path: ""             # the skill_executor's policy (judging ahead); empty = policies/slim/policy.pt
+    initial_skill: [0.0]        # the skill_executor's initial_skill (judging ahead before /slim/skill sends one)
     lockstep: false             # true: judge each request against its own observation, no watchdog holds
     stats_path: ""
 

@@ -60,6 +60,8 @@ class SafetyMonitorNode(Node):
                               "arrives as predicted is forwarded at once (needs skill_executor's deterministic policy)")
         policy_path = declare("policy_path", "", "the skill_executor's policy file, for judging ahead; empty = the shipped "
                               "policies/slim/policy.pt")
+        initial_skill = declare("initial_skill", [0.0], "the skill_executor's initial_skill, for judging ahead until "
+                                "/slim/skill sends one; [0.0] = none", dynamic_typing=True)
         self.stats_path = declare("stats_path", "", "write decision times (ms percentiles) and the share judged ahead "
                                   "as JSON here on shutdown")
 
@@ -77,6 +79,11 @@ class SafetyMonitorNode(Node):
         self.decide_s: list[float] = []
         self.judged_ahead = 0
         self.forecaster = self._forecaster(policy_path) if judge_ahead else None
+        if self.forecaster is not None and list(initial_skill) != [0.0]:
+            try:
+                self.forecaster.set_skill(initial_skill)
+            except InvalidMessage as error:  # skill_executor refuses it too, and says so
+                self.get_logger().warning(f"initial_skill not used for judging ahead: {error}")
         self.last_sent: tuple[int, object] | None = None  # (stamp of the state judged, the command sent for it)
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))

@@ -3,6 +3,10 @@
 Subscribes to the observation and the skill vector z; publishes one arm command per
 observation, stamped with the time the observation arrived, to the safety monitor.
 
+With ``act_ahead`` it computes the next command while the robot steps, from the command the monitor
+sent (/slim/arm_command) and the state it leads to (``SkillExecutor.prepare``), and sends it as soon as
+that state is observed.
+
 With ``lockstep`` it answers observation t only once the controller's verdict on t (its status,
 stamped t) and every skill that verdict counts are in, and stamps the command t, the time of the
 state it answers (``slim_core.runtime.lockstep``).
@@ -15,7 +19,7 @@ import time
 from pathlib import Path
 
 import torch
-from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState, Joy
@@ -25,10 +29,15 @@ from slim_core.learning.policy import SkillPolicy, default_policy_path
 from slim_core.recording import topics as rec
 from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
+from slim_core.runtime.ahead import OneStepAhead
 from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.lockstep import Turn, Turns
-from slim_core.runtime.validation import InvalidMessage, observation_values, validate_observation
-from slim_ros.plumbing import Reporter, guarded, parameter_declarer, qos, report_timings, run, stamp_ns, to_msg
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_parts, validate_observation
+from slim_core.world.world import WorldConfig
+from slim_ros.plumbing import Reporter, guarded, joy_to_action, parameter_declarer, qos, report_timings, run, stamp_ns, to_msg
+
+
+_SENT_STAMPS = StampPolicy(max_age_s=1.0)  # a sent command only says what the robot plays next: any fresh one
 
 
 class SkillExecutorNode(Node):
@@ -45,18 +54,27 @@ class SkillExecutorNode(Node):
         self.stats_path = declare("stats_path", "", "write policy inference times (ms percentiles) as JSON here on shutdown")
         lockstep = declare("lockstep", False, "answer each observation only after hrl_controller's verdict on it and the "
                            "skills it counts (deterministic; needs panda_sim's lockstep and use_sim_time)")
+        act_ahead = declare("act_ahead", True, "compute the next command while the robot steps, from the command the "
+                            "monitor sent; sent at once when the state comes as predicted (off in lockstep: every "
+                            "command is computed on its own observation there)")
+        control_hz = declare("control_hz", 20.0, "control rate of the world (acting ahead predicts one step of it)",
+                             floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
         self.inference_s: list[float] = []
         self.turns = Turns() if lockstep else None
         self.answered_ns: int | None = None  # lockstep: the latest state a command was sent for
+        self.answered: tuple[int, object, object] | None = None  # (stamp, observation, gripper state) of the last command
 
         torch.set_num_threads(torch_threads)
-        self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic)
+        ahead = OneStepAhead.for_world(WorldConfig(control_hz=control_hz)) if act_ahead and not lockstep else None
+        self.executor_core = SkillExecutor(self._load_policy(policy_path), deterministic, ahead)
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND_REQUEST, qos(rec.ARM_COMMAND_REQUEST))
         self.report = Reporter(self)
         # A failing callback sends nothing: the monitor's watchdog then holds the arm.
         failed = lambda reason: self.reject(f"{reason} (no command sent: the monitor holds the arm)")  # noqa: E731
         self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
         self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
+        if self.executor_core.ahead is not None:
+            self.create_subscription(Joy, rec.ARM_COMMAND, guarded(self.on_sent, failed), qos(rec.ARM_COMMAND))
         if lockstep:
             self.create_subscription(DiagnosticArray, rec.CONTROLLER_STATUS, guarded(self.on_controller_status, failed),
                                      qos(rec.CONTROLLER_STATUS))
@@ -99,12 +117,13 @@ class SkillExecutorNode(Node):
     def on_observation(self, msg: JointState) -> None:
         received = self.get_clock().now().nanoseconds
         try:
-            values = validate_observation(observation_values(msg.name, msg.position))
+            values, gripper = observation_parts(msg.name, msg.position)
+            values = validate_observation(values)
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
         if self.turns is None:
-            self.answer(values, received)
+            self.answer(values, received, gripper)
             return
         self.turns.observe(stamp_ns(msg.header.stamp), values)
         self.take_turns()
@@ -119,18 +138,31 @@ class SkillExecutorNode(Node):
         if turn.stamp != self.answered_ns and self.answer(turn.observation, turn.stamp):
             self.answered_ns = turn.stamp
 
-    def answer(self, values, stamp: int) -> bool:
+    def answer(self, values, stamp: int, gripper=None) -> bool:
         """Publish the command for an observation, stamped ``stamp``; False while no skill runs."""
         began = time.perf_counter()
-        action = self.executor_core.act(values)
+        action = self.executor_core.act(values, gripper)
         if action is None:
             return False
         self.pub_cmd.publish(to_msg(Joy, arm_command(stamp, action, self.frame_id)))
         self.inference_s.append(time.perf_counter() - began)
+        self.answered = (stamp, values, gripper)
         return True
 
+    def on_sent(self, msg: Joy) -> None:
+        """The monitor's command for the last observation answered: compute the next one now."""
+        if self.answered is None or stamp_ns(msg.header.stamp) != self.answered[0]:
+            return  # a watchdog hold, or the answer to an older observation
+        try:
+            sent = joy_to_action(msg, self.get_clock().now().nanoseconds, (msg.header.frame_id,), _SENT_STAMPS)
+        except InvalidMessage:
+            return  # panda_sim refuses it and says so; nothing to prepare
+        self.executor_core.prepare(self.answered[1], self.answered[2], sent)
+
     def close(self) -> None:
-        report_timings(self, "policy_inference", self.inference_s, "commands", self.stats_path, "inference (validate + policy + publish)")
+        ahead = {"policy_acted_ahead_fraction": self.executor_core.acted_ahead / max(len(self.inference_s), 1)}
+        report_timings(self, "policy_inference", self.inference_s, "commands", self.stats_path,
+                       "inference (validate + policy + publish)", ahead)
 
     def reject(self, reason: str) -> None:
         self.report(ERROR, reason)
