@@ -429,7 +429,7 @@ def test_a_command_judged_ahead_gets_the_decision_it_would_get_on_arrival():
         # Every kept forecast came true: the world went where the twin predicted, the policy sent what it said.
         assert decision.judged_ahead == was_kept
         world.step(decision.action[None])
-        was_kept = ahead.judge_ahead(decision.action, act)  # kept only for a command forwarded unchanged
+        was_kept = ahead.judge_ahead(decision.action, act)
         kept += was_kept
     assert kept >= 30
 
@@ -469,15 +469,19 @@ def test_a_command_or_state_other_than_the_predicted_is_judged_on_arrival():
     assert not monitor.judge_ahead(gentle, lambda o: gentle) and not monitor.decide(gentle).judged_ahead
 
 
-def test_a_forecast_command_that_would_be_clamped_is_not_kept():
+def test_a_command_judged_ahead_as_unsafe_is_clamped_or_held_as_on_arrival():
     world = PandaWorld(CONFIG, n_envs=1, seed=0)
-    monitor = SafetyMonitor(CONFIG)
+    ahead, on_arrival = SafetyMonitor(CONFIG), SafetyMonitor(CONFIG)
     hold = hold_action(False)
-    diagonal = np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])
-    monitor.observe(world.observe()[0], world.gripper_state()[0])
-    assert not monitor.judge_ahead(hold, lambda obs: diagonal)
-    assert not monitor.judge_ahead(hold, lambda obs: None)  # no skill running: nothing to judge
+    diagonal = np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])  # 1.04 m/s asked of the tool: clamped
+    ahead.observe(world.observe()[0], world.gripper_state()[0])
+    assert not ahead.judge_ahead(hold, lambda obs: None)  # no skill running: nothing to judge
+    assert ahead.judge_ahead(hold, lambda obs: diagonal)
     world.step(hold[None])
-    monitor.observe(world.observe()[0], world.gripper_state()[0])
-    decision = monitor.decide(diagonal)
-    assert decision.kind == CLAMP and not decision.judged_ahead
+    obs, gripper = world.observe()[0], world.gripper_state()[0]
+    ahead.observe(obs, gripper)
+    on_arrival.observe(obs, gripper)
+    decision, reference = ahead.decide(diagonal), on_arrival.decide(diagonal)
+    assert decision.judged_ahead and not reference.judged_ahead and decision.kind == CLAMP
+    assert (decision.scale, decision.fired) == (reference.scale, reference.fired)
+    np.testing.assert_array_equal(decision.action, reference.action)

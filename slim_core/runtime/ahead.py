@@ -6,9 +6,11 @@ that state, and safety_monitor judges it there, both while the robot steps. The 
 then only has to be compared with the prediction.
 
 Why a tolerance and not equality: the twin starts from what the robot reports, not from its whole
-state (the contact solver's warm start, other cubes). On the shipped policy its prediction met
-the world within 2e-12 over 800 steps, contacts included. ``STATE_TOLERANCE`` is far below anything
-the policy or the monitor's margins (2 mm, 0.01 rad) can tell apart.
+state (other cubes; the contact solver starts from the twin's own last step, not the world's). A
+twin used for nothing else follows the world's steps one by one, so its solver starts where the
+world's did: on the shipped policy its prediction met the world within 2e-12 over 800 steps,
+contacts included (a twin shared with the monitor's rollouts missed by up to 6e-5). ``STATE_TOLERANCE``
+is far below anything the policy or the monitor's margins (2 mm, 0.01 rad) can tell apart.
 """
 
 from __future__ import annotations

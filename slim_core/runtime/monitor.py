@@ -33,8 +33,8 @@ a command is sent, the monitor predicts the next observation (the sent command p
 control step from the reported state), asks the executor's policy for the command it will send
 there, and judges that command with the same rollouts, before either arrives. When the
 observation and then the command come as predicted (within ``slim_core.runtime.ahead.STATE_TOLERANCE``
-and ``AHEAD_COMMAND_TOLERANCE``), the command is forwarded at once on that judgment; anything else
-(a new skill, a reset, a command the forecast would clamp) is judged when it arrives, as always.
+and ``AHEAD_COMMAND_TOLERANCE``), the decision made ahead is taken at once (forwarded, clamped by the
+same fraction, or the same hold); anything else (a new skill, a reset) is judged when it arrives.
 """
 
 from __future__ import annotations
@@ -376,14 +376,26 @@ class _Observed:
 
 @dataclass(frozen=True)
 class _Ahead:
-    """A command judged before it arrived: the predicted state and command, and what its trajectory fired."""
+    """A command judged before it arrived: the predicted state and command, and the decision on them."""
 
     state: Prediction
     action: np.ndarray
-    fired: tuple[str, ...]
+    decision: "Decision"
 
     def stands_for(self, observed: _Observed, action: np.ndarray) -> bool:
         return self.state.matches(observed.obs, observed.gripper) and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE
+
+    def decide(self, observed: _Observed, action: np.ndarray) -> "Decision":
+        """The decision for ``action`` as it came: forwarded, or clamped by the same fraction, or the
+        same hold (which depends on the state and the gripper bit only)."""
+        judged = self.decision
+        sent = judged.action
+        if judged.kind == FORWARD:
+            sent = action.copy()
+        elif judged.kind == CLAMP:
+            sent = action.copy()
+            sent[ARM] *= judged.scale
+        return replace(judged, action=sent, current=observed.current, judged_ahead=True)
 
 
 class SafetyMonitor:
@@ -404,7 +416,10 @@ class SafetyMonitor:
         self._predictors = {rows: BrakingPredictor(world_config, rows, config)
                             for k in {1, len(self.scales)} - {0} for rows in {k * v for v in (1, 2, 3, 6)}}
         self._requested = self._predictors[1]
-        self._next_state = OneStepAhead(self._requested.world)
+        # Its own twin, not a rollout's: the contact solver starts from its last step (its warm start),
+        # which is then the previous prediction, as the world's is its previous step (2e-12 apart instead
+        # of up to 6e-5 after a rollout's holds, measured on a fixed skill pushing on).
+        self._next_state = OneStepAhead.for_world(world_config)
         self._self_collision = SelfCollisionChecker(self._requested.world.model)
         self._observed: _Observed | None = None
         self._ahead: _Ahead | None = None
@@ -487,15 +502,15 @@ class SafetyMonitor:
             return self._hold(close, observed.current, (), f"command is not {ACTION_DIM} finite values")
         ahead = self._ahead
         if ahead is not None and ahead.stands_for(observed, action):
-            return Decision(FORWARD, action.copy(), 1.0, observed.current, ahead.fired, judged_ahead=True)
+            return ahead.decide(observed, action)
         return self._decide(observed, action, close)
 
     def judge_ahead(self, sent: np.ndarray, next_command: Callable[[np.ndarray], np.ndarray | None]) -> bool:
         """Off the command path, once the (7,) action ``sent`` has gone to the robot: predict the next
         observation (``sent`` played for one control step from the observed state), ask ``next_command``
         (the executor's policy) for the command it will send there, and judge that command now. ``decide``
-        then forwards it at once when the next observation and command arrive as predicted. Only a
-        command that would be forwarded unchanged is kept; True when one is.
+        then takes that decision at once when the next observation and command arrive as predicted
+        (forwarded, clamped by the same fraction, or the same hold); True when one is ready.
 
         Needs the robot's gripper state (without it the fingers are not one state to predict from)."""
         self._ahead = None
@@ -510,9 +525,8 @@ class SafetyMonitor:
         if command.shape != (ACTION_DIM,) or not np.all(np.isfinite(command)):
             return False
         decision = self._decide(self._state(state.obs, state.gripper), command, bool(command[GRIPPER] > 0))
-        if decision.kind == FORWARD:
-            self._ahead = _Ahead(state, command, decision.fired)
-        return self._ahead is not None
+        self._ahead = _Ahead(state, command, decision)
+        return True
 
     def _decide(self, observed: _Observed, action: np.ndarray, close: bool) -> Decision:
         unsafe, fired = self._judge(observed, action[None])
