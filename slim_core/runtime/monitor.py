@@ -122,8 +122,14 @@ class MonitorConfig:
     self-collision too."""
     clamp_levels: int = 11
     """fractions of the requested arm delta tried when clamping: 1.0, 0.9, ..., 0.0 (the hold)."""
+    twin_threads: int = 0
+    """MuJoCo threads of a twin that plays more than two rows (the clamp grid); 0 = as ``PandaWorld``
+    chooses (2 here). The safety_monitor node runs 1: at real-time priority a twin on every core
+    left the executor and the simulator none until it finished."""
 
     def __post_init__(self) -> None:
+        if self.twin_threads < 0:
+            raise ValueError(f"twin_threads must be >= 0, got {self.twin_threads}")
         if self.clamp_levels < 2:
             raise ValueError(f"clamp_levels must be >= 2 (1 and 0), got {self.clamp_levels}")
         if self.margin_distance_m < 0 or self.margin_angle_rad < 0:
@@ -227,7 +233,7 @@ class BrakingPredictor:
         # The twin never ends an episode by itself, and judges with the tightened thresholds.
         twin = replace(twin_config(config), safety=monitor.limits(config.safety))
         # A command and its second finger set point are too little physics to split over threads.
-        self.world = PandaWorld(twin, n_envs=n_candidates, seed=0, n_threads=1 if n_candidates <= 2 else 0)
+        self.world = PandaWorld(twin, n_envs=n_candidates, seed=0, n_threads=1 if n_candidates <= 2 else monitor.twin_threads)
         self.monitor = monitor
         self._rows = np.arange(n_candidates)
         self._self_collision = SelfCollisionChecker(self.world.model)
@@ -425,8 +431,8 @@ class SafetyMonitor:
         self._ahead: _Ahead | None = None
 
     @classmethod
-    def for_world(cls, world_config: WorldConfig, clamp_levels: int = 11) -> "SafetyMonitor":
-        return cls(world_config, MonitorConfig(clamp_levels=clamp_levels))
+    def for_world(cls, world_config: WorldConfig, clamp_levels: int = 11, twin_threads: int = 0) -> "SafetyMonitor":
+        return cls(world_config, MonitorConfig(clamp_levels=clamp_levels, twin_threads=twin_threads))
 
     @property
     def obs(self) -> np.ndarray | None:

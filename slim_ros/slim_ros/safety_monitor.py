@@ -66,7 +66,8 @@ class SafetyMonitorNode(Node):
                                   "as JSON here on shutdown")
 
         config = WorldConfig(control_hz=control_hz)
-        self.monitor = SafetyMonitor.for_world(config, clamp_levels)
+        # One MuJoCo thread: at real-time priority, a twin on both cores starved the executor and the simulator.
+        self.monitor = SafetyMonitor.for_world(config, clamp_levels, twin_threads=1)
         self.watchdog = CommandWatchdog(timeout_s)
         self.stamp_policy = StampPolicy(max_age_s=max_age_s)
         self.holding_reported = False
