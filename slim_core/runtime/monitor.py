@@ -364,7 +364,7 @@ class Decision:
     reason: str = ""
     """why the command could not be judged at all (then it is replaced), else empty."""
     judged_ahead: bool = False
-    """forwarded on the judgment made before it arrived (``SafetyMonitor.judge_ahead``)."""
+    """taken from the judgment made before the command arrived (``SafetyMonitor.judge_ahead``)."""
 
     @property
     def unsafe_now(self) -> bool:
@@ -386,21 +386,20 @@ class _Ahead:
 
     state: Prediction
     action: np.ndarray
-    decision: "Decision"
+    decision: Decision
 
     def stands_for(self, observed: _Observed, action: np.ndarray) -> bool:
         return self.state.matches(observed.obs, observed.gripper) and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE
 
-    def decide(self, observed: _Observed, action: np.ndarray) -> "Decision":
+    def decide(self, observed: _Observed, action: np.ndarray) -> Decision:
         """The decision for ``action`` as it came: forwarded, or clamped by the same fraction, or the
         same hold (which depends on the state and the gripper bit only)."""
         judged = self.decision
-        sent = judged.action
-        if judged.kind == FORWARD:
+        if judged.kind == REPLACE:
+            sent = judged.action
+        else:
             sent = action.copy()
-        elif judged.kind == CLAMP:
-            sent = action.copy()
-            sent[ARM] *= judged.scale
+            sent[ARM] *= judged.scale  # 1 when forwarded
         return replace(judged, action=sent, current=observed.current, judged_ahead=True)
 
 

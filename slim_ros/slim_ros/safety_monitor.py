@@ -7,7 +7,7 @@ decision on /slim/safety; holds the arm when requests stop arriving.
 
 With ``judge_ahead`` it judges the executor's next command while the robot steps (``SafetyMonitor.judge_ahead``:
 the same policy file as skill_executor, and the skill on /slim/skill): a command that arrives as predicted is
-forwarded without waiting for its rollouts.
+decided without waiting for its rollouts.
 
 With ``lockstep`` (``slim_core.runtime.lockstep``) it judges each request against the observation
 it answers (same stamp; a request that overtook its observation waits for it), takes a
