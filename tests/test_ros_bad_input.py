@@ -33,7 +33,7 @@ def graph():
     graph.applied = []
     loop = graph.nodes["panda_sim"].loop
     submit = loop.submit
-    loop.submit = lambda action, now: (graph.applied.append(np.array(action)), submit(action, now))[1]
+    loop.submit = lambda action, *rest: (graph.applied.append(np.array(action)), submit(action, *rest))[1]
     yield graph
     graph.shutdown()
 

@@ -39,7 +39,7 @@ def graph(tmp_path_factory):
     graph.applied = []  # every action the simulator applies, straight from its loop
     loop = graph.nodes["panda_sim"].loop
     submit = loop.submit
-    loop.submit = lambda action, now: (graph.applied.append(np.array(action)), submit(action, now))[1]
+    loop.submit = lambda action, *rest: (graph.applied.append(np.array(action)), submit(action, *rest))[1]
     yield graph
     if graph.nodes:
         graph.shutdown()

@@ -194,6 +194,13 @@ def test_sim_loop_applies_each_command_once_then_holds(world):
     assert loop.stats.latencies == [pytest.approx(0.002)]
     summary = loop.stats.summary(20.0)
     assert summary["steps"] == 2 and summary["sim_realtime_factor"] == pytest.approx(2 * 0.05 / 0.05)
+    # A command computed for an older observation is applied if nothing newer comes, but it does not answer this one.
+    loop.published(0.10)
+    assert not loop.submit(np.array([-1.0, 0, 0, 0, 0, 0, 1.0]), 0.101, for_latest=False)
+    assert loop.stats.awaiting_since == 0.10 and len(loop.stats.latencies) == 1
+    before = OBS.get(loop.obs, "ee_pos")[0]
+    loop.step(0.15)
+    assert OBS.get(loop.obs, "ee_pos")[0] < before and loop.stats.missed == 1
 
 
 def test_sim_loop_counts_every_reset_its_own_and_commanded():

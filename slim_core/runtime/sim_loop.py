@@ -133,10 +133,14 @@ class SimLoop:
     def control_dt(self) -> float:
         return self.world.config.control_dt
 
-    def submit(self, action: np.ndarray, now: float) -> bool:
-        """Queue a validated (7,) action for the next step; True if it answers the latest observation."""
+    def submit(self, action: np.ndarray, now: float, for_latest: bool = True) -> bool:
+        """Queue a validated (7,) action for the next step; True if it answers the latest observation.
+
+        ``for_latest`` False: the command was computed before the latest observation was published (it
+        lagged behind a step). It is applied if nothing newer comes, but it is not the answer: counted
+        as one, an unthrottled graph stepped on it and ran on with every command a step late."""
         self._pending = np.asarray(action, dtype=np.float64)
-        return self.stats.on_command(now)
+        return self.stats.on_command(now) if for_latest else False
 
     def step(self, now: float) -> StepResult:
         """Advance one control step with the queued command, or hold."""

@@ -129,7 +129,9 @@ class PandaSim(Node):
         except InvalidMessage as error:
             self.reject(str(error))
             return
-        answers_latest = self.loop.submit(action, received)
+        # Stamped (by its sender's clock, the graph's) before the latest state went out: computed for an older one.
+        for_latest = self.state_ns is None or stamp_ns(msg.header.stamp) >= self.state_ns
+        answers_latest = self.loop.submit(action, received, for_latest)
         # Lockstep (only the answer gets here), unthrottled, or catching up after a stall: the answer
         # to the last observation steps at once.
         if self.lockstep or (answers_latest and (self.pacer is None or self.pacer.behind(time.perf_counter()))):
