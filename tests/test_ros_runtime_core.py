@@ -173,10 +173,32 @@ def test_pacer_keeps_the_grid_and_catches_up_after_a_stall():
         pacer.stepped(10.20)
         owed += 1
     assert owed == 3
-    # A lag beyond max_lag_s restarts the schedule instead of racing through it.
-    assert pacer.due(20.0) and pacer.restarts == 1
+    # A lag beyond max_lag_s is given up instead of raced through: one step, then the grid again.
+    assert pacer.behind(20.0) and pacer.restarts == 1
     pacer.stepped(20.0)
-    assert not pacer.due(20.01)
+    assert not pacer.behind(20.01) and not pacer.due(20.01)
+
+
+def test_pacer_takes_one_step_per_tick_whatever_the_timers_phase():
+    """Ticks 4 ms before the grid's points (a schedule restarted when a late command came in): each
+    tick takes one step, and an answer never takes the next one early. With a 1 ms allowance the ticks
+    did nothing and the steps came in pairs 5 ms apart, 95 ms between the pairs."""
+    period = 0.05
+    pacer = RealTimePacer(period_s=period, max_lag_s=0.5)
+    pacer.stepped(0.0)
+    steps = []
+    for k in range(1, 41):
+        tick = k * period - 0.004
+        if pacer.due(tick):
+            pacer.stepped(tick)
+            steps.append(tick)
+        assert not pacer.behind(tick + 0.002)  # the answer to that step's observation comes 2 ms later
+    assert len(steps) == 40 and np.allclose(np.diff(steps), period)
+    # After a stall that is given up, the steps stay on the grid's phase, not the moment the lag was noticed.
+    late = 40 * period + 0.7 + 0.013
+    assert pacer.behind(late) and pacer.restarts == 1
+    pacer.stepped(late)
+    assert not pacer.due(late + period - 0.013 - 0.026) and pacer.due(late + period - 0.013 - 0.004)
 
 
 def test_sim_loop_applies_each_command_once_then_holds(world):

@@ -71,32 +71,43 @@ class RealTimePacer:
     Step k is due at ``start + k * period``. A timer firing every period takes the steps on
     time; after a stall (this VM pauses for 100+ ms now and then) the loop is behind, and
     then each command that arrives may take the next step at once, so the graph catches up
-    in lockstep without skipping commands. A lag beyond ``max_lag_s`` is given up (the
-    schedule restarts from now) rather than raced through.
+    in lockstep without skipping commands. A lag beyond ``max_lag_s`` is given up in whole
+    periods rather than raced through.
+
+    The timer's ticks and the schedule need not be in phase: a tick takes the step due within
+    half a period of it. With a 1 ms allowance, a schedule that started on a tick served a few ms
+    late (start-up) or restarted when a late command came in fell between the ticks: each tick
+    came a few ms before its step was due and did nothing, the next one took it 45 ms late, and
+    the answer to that step's observation took the one after at once, 5 ms later, while the
+    monitor was still judging ahead. The rate held at 20.00 Hz, and every other observation waited
+    15-20 ms for its command (a slow window of `slim bench ros` traced: obs -> cmd p50 9.2 ms).
     """
 
-    def __init__(self, period_s: float, max_lag_s: float = 0.5, early_s: float = 1e-3) -> None:
+    def __init__(self, period_s: float, max_lag_s: float = 0.5) -> None:
         if period_s <= 0:
             raise ValueError(f"period must be > 0 s, got {period_s}")
         self.period_s = period_s
         self.max_lag_s = max_lag_s
-        self.early_s = early_s  # timers may fire a hair before the grid point
         self._start: float | None = None
         self._steps = 0
         self.restarts = 0
 
-    def due(self, now: float) -> bool:
-        if self._start is None:
-            return True
+    def _deadline(self, now: float) -> float:
         deadline = self._start + self._steps * self.period_s
         if now - deadline > self.max_lag_s:
-            self._start, self._steps = now, 0
+            # The steps missed are given up; the schedule keeps its phase (the timer's).
+            self._steps = int((now - self._start) / self.period_s + 1e-9)
             self.restarts += 1
-        return now >= self._start + self._steps * self.period_s - self.early_s
+            deadline = self._start + self._steps * self.period_s
+        return deadline
+
+    def due(self, now: float) -> bool:
+        """A timer's tick: the next step is due within half a period."""
+        return self._start is None or now >= self._deadline(now) - 0.5 * self.period_s
 
     def behind(self, now: float) -> bool:
-        """Due already before the timer's next tick: a step may be taken right away."""
-        return self._start is not None and self.due(now)
+        """An answer arriving: the next step's time has passed already, so it may be taken right away."""
+        return self._start is not None and now >= self._deadline(now)
 
     def stepped(self, now: float) -> None:
         if self._start is None:
