@@ -421,10 +421,10 @@ def test_a_command_judged_ahead_gets_the_decision_it_would_get_on_arrival():
     for _ in range(40):
         obs, gripper = world.observe()[0], world.gripper_state()[0]
         command = act(obs)
-        ahead.observe(obs, gripper)
-        on_arrival.observe(obs, gripper)
+        # A predicted state takes over the indicator computed when it was judged ahead: the same as on arrival.
+        assert ahead.observe(obs, gripper) == on_arrival.observe(obs, gripper)
         decision, reference = ahead.decide(command), on_arrival.decide(command)
-        assert (decision.kind, decision.fired) == (reference.kind, reference.fired)
+        assert (decision.kind, decision.fired, decision.current) == (reference.kind, reference.fired, reference.current)
         np.testing.assert_array_equal(decision.action, reference.action)
         # Every kept forecast came true: the world went where the twin predicted, the policy sent what it said.
         assert decision.judged_ahead == was_kept

@@ -387,6 +387,8 @@ class _Ahead:
     state: Prediction
     action: np.ndarray
     decision: Decision
+    observed: _Observed
+    """the predicted state as judged: its indicator and depths, which an observation that matches it takes over."""
 
     def stands_for(self, observed: _Observed, action: np.ndarray) -> bool:
         return self.state.matches(observed.obs, observed.gripper) and np.max(np.abs(action - self.action)) <= AHEAD_COMMAND_TOLERANCE
@@ -467,10 +469,13 @@ class SafetyMonitor:
             raise ValueError(f"observation must be {OBS_DIM} finite values, got shape {obs.shape}")
         if gripper is not None:
             gripper = self._checked_gripper(obs, gripper)
-        # A state the twin predicted has its tool where its joints put it (within the state tolerance): no
-        # forward kinematics to check, the larger part of this call's time.
-        predicted = self._ahead is not None and self._ahead.state.matches(obs, gripper)
-        mismatch = 0.0 if predicted else self._requested.pose_mismatch(obs)
+        if self._ahead is not None and self._ahead.state.matches(obs, gripper):
+            # The state judged ahead, within STATE_TOLERANCE: its tool is where its joints put it, and its
+            # indicator and depths were computed then, off the command path. In the graph this call then takes
+            # 0.16-0.2 ms instead of 0.55, while the executor's answer to the same observation waits for a core.
+            self._observed = replace(self._ahead.observed, obs=obs, gripper=gripper)
+            return self._observed.current
+        mismatch = self._requested.pose_mismatch(obs)
         if mismatch > _POSE_TOLERANCE:
             raise ValueError(f"observation is not a state of this robot: its tool pose is {mismatch:.3g} away from "
                              "where its joint angles put the tool")
@@ -529,8 +534,8 @@ class SafetyMonitor:
         command = np.asarray(command, dtype=np.float64)
         if command.shape != (ACTION_DIM,) or not np.all(np.isfinite(command)):
             return False
-        decision = self._decide(self._state(state.obs, state.gripper), command, bool(command[GRIPPER] > 0))
-        self._ahead = _Ahead(state, command, decision)
+        predicted = self._state(state.obs, state.gripper)
+        self._ahead = _Ahead(state, command, self._decide(predicted, command, bool(command[GRIPPER] > 0)), predicted)
         return True
 
     def _decide(self, observed: _Observed, action: np.ndarray, close: bool) -> Decision:
