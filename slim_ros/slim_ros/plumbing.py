@@ -27,7 +27,7 @@ from slim_core.recording.messages import fill_ros_message
 from slim_core.recording.messages import stamp_to_ns as stamp_ns  # one stamp conversion, re-exported for the nodes
 from slim_core.runtime.netns import require_confinement
 from slim_core.runtime.topics import LINKS
-from slim_core.runtime.validation import Publisher, StampPolicy, TrustedSource, validate_arm_command
+from slim_core.runtime.validation import InvalidMessage, Publisher, StampPolicy, TrustedSource, validate_arm_command
 
 
 def qos(topic: str) -> QoSProfile:
@@ -74,23 +74,41 @@ def joy_to_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: 
 
 class SourceCheck:
     """A ``TrustedSource`` for one of a node's subscriptions: call ``admit(info)`` in its callback
-    (subscribe with a two-argument callback to get rclpy's MessageInfo)."""
+    (subscribe with a two-argument callback to get rclpy's MessageInfo).
+
+    The graph's list of the topic's publishers is asked for again only when the DDS match count
+    changes, after a refused message, or ``LIST_REFRESH_S`` after the last time: the query took a
+    quarter of a millisecond, on every observation before the monitor could judge its command. A
+    publisher that replaces the trusted one in between starts its sequence numbers over, and its
+    messages are refused as out of order until the list is asked for again."""
+
+    LIST_REFRESH_S = 0.5
 
     def __init__(self, node: Node, topic: str, trusted_node: str, policy: StampPolicy) -> None:
         self.node = node
         self.source = TrustedSource(topic, Publisher(node.get_namespace(), trusted_node), policy)
         self.subscription: Any = None
+        self._listed: tuple[float, int, list[Publisher]] | None = None  # (when, match count, publishers)
 
     def admit(self, info: Mapping[str, Any], header_stamp_ns: int | None = None) -> None:
         """Raises InvalidMessage unless the message with this MessageInfo may be acted on. Its age and
         order are judged by ``header_stamp_ns`` against the node's clock (the graph's time) when given,
         else by the DDS source timestamp against the wall clock."""
-        topic = self.source.topic
-        publishers = [Publisher(i.node_namespace, i.node_name, bytes(i.endpoint_gid)) for i in self.node.get_publishers_info_by_topic(topic)]
+        matched, publishers = self._publishers()
         stamp, now = ((int(info["source_timestamp"]), time.time_ns()) if header_stamp_ns is None
                       else (header_stamp_ns, self.node.get_clock().now().nanoseconds))
-        self.source.admit(publishers, self.subscription.get_publisher_count(), stamp,
-                          info.get("publication_sequence_number"), now)
+        try:
+            self.source.admit(publishers, matched, stamp, info.get("publication_sequence_number"), now)
+        except InvalidMessage:
+            self._listed = None
+            raise
+
+    def _publishers(self) -> tuple[int, list[Publisher]]:
+        matched, now = self.subscription.get_publisher_count(), time.monotonic()
+        if self._listed is None or self._listed[1] != matched or now - self._listed[0] > self.LIST_REFRESH_S:
+            listed = self.node.get_publishers_info_by_topic(self.source.topic)
+            self._listed = (now, matched, [Publisher(i.node_namespace, i.node_name, bytes(i.endpoint_gid)) for i in listed])
+        return matched, self._listed[2]
 
 
 class Reporter:
