@@ -128,15 +128,14 @@ OBSERVATION_STAMPS = [
 
 @pytest.mark.parametrize(("case", "age_s", "reason"), OBSERVATION_STAMPS, ids=[c[0] for c in OBSERVATION_STAMPS])
 def test_the_monitor_judges_an_observation_by_its_own_stamp(graph, case, age_s, reason):
-    """As if the simulator had sent it (its DDS source timestamp is now, no sequence number): the
-    header stamp, the time of the state, decides, and the monitor holds until a good one comes."""
+    """As if the simulator had sent it: the header stamp, the time of the state, decides, and the
+    monitor holds until a good one comes."""
     probe, sim, monitor = graph.probe, graph.nodes["panda_sim"], graph.nodes["safety_monitor"]
     msg = probe.observation(sim.loop.obs, age_s)
-    info = {"source_timestamp": time.time_ns(), "publication_sequence_number": None}
     if case == "replayed":  # accepted once (a fresh state), then sent again with its stamp
-        monitor.on_observation(msg, info)
+        monitor.on_observation(msg)
         assert monitor.observed_ns == stamp_ns(msg.header.stamp)
-    monitor.on_observation(msg, info)
+    monitor.on_observation(msg)
     assert monitor.observed_ns is None  # nothing fresh to judge commands against: it holds
     expect_rejection(graph, "safety_monitor", "dropped observation: message on /slim/observation ", reason)
 
@@ -195,7 +194,12 @@ def test_a_failing_callback_holds_the_arm_and_is_reported(graph, monkeypatch):
         raise RuntimeError("prediction blew up")
 
     monkeypatch.setattr(monitor.monitor, "decide", broken)
+    # Stamped as the executor stamps, with the state it answers (a later stamp would wait for its observation),
+    # one the executor did not answer before it stopped.
+    answered = graph.nodes["skill_executor"].answered
+    graph.spin_until(lambda: (monitor.observed_ns or 0) > (answered[0] if answered else 0), 5, "an observation not answered")
     request = probe.joy([0.5, 0, 0, 0, 0, 0])
+    request.header.stamp.sec, request.header.stamp.nanosec = divmod(monitor.observed_ns, 1_000_000_000)
     probe.pub_request.publish(request)
     expect_rejection(graph, "safety_monitor", "on_request failed: RuntimeError: prediction blew up: holding the arm")
     graph.spin_until(lambda: probe.commands and np.allclose(probe.commands[-1].axes, 0.0), 5, "a hold after the failure")

@@ -14,17 +14,18 @@ import pytest
 
 from slim_core.recording import topics as rec
 from slim_core.recording.bag import BagReader
-from slim_core.runtime.graph import GOAL_GRAPH
+from slim_core.runtime.graph import EXECUTOR_VARIABLE, EXECUTORS, GOAL_GRAPH, executor_choice
 
 pytestmark = pytest.mark.ros
 
 
-def test_slim_ros_run_drives_the_arm_and_records(tmp_path):
+@pytest.mark.parametrize("executor", list(EXECUTORS))
+def test_slim_ros_run_drives_the_arm_and_records(tmp_path, executor):
     bag = tmp_path / "bag"
     result = subprocess.run(
         [sys.executable, "-m", "slim_core.cli", "ros", "run", "--skill", "1", "0", "0", "0", "0", "0",
          "--duration", "5", "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
-        capture_output=True, text=True, timeout=180,
+        capture_output=True, text=True, timeout=180, env={**os.environ, EXECUTOR_VARIABLE: executor},
     )
     assert result.returncode == 0, result.stderr[-3000:]
     stats = json.loads(result.stdout.strip().splitlines()[-1])
@@ -37,6 +38,16 @@ def test_slim_ros_run_drives_the_arm_and_records(tmp_path):
     assert counts.get(rec.SKILL, 0) == 0  # the skill came as a parameter, not as a message
     for node in ("panda_sim", "skill_executor", "safety_monitor", "recorder"):
         assert (tmp_path / "logs" / f"{node}.log").is_file()
+
+
+def test_the_executor_is_chosen_by_environment_variable(monkeypatch):
+    monkeypatch.delenv(EXECUTOR_VARIABLE, raising=False)
+    assert executor_choice() == "events"
+    monkeypatch.setenv(EXECUTOR_VARIABLE, "single")
+    assert executor_choice() == "single"
+    monkeypatch.setenv(EXECUTOR_VARIABLE, "multi")
+    with pytest.raises(ValueError, match="SLIM_ROS_EXECUTOR must be one of events, single, got 'multi'"):
+        executor_choice()
 
 
 def test_slim_ros_run_rejects_an_existing_bag_folder(tmp_path):

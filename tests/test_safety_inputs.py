@@ -29,7 +29,7 @@ def source():
 
 def test_messages_from_the_trusted_node_pass_in_order(source):
     for k in range(1, 4):
-        source.admit([MONITOR], 1, NOW + k, k, NOW + 10)
+        source.admit([MONITOR], 1, NOW + k, NOW + 10)
 
 
 @pytest.mark.parametrize(("publishers", "matched", "reason"), [
@@ -41,26 +41,28 @@ def test_messages_from_the_trusted_node_pass_in_order(source):
 ])
 def test_a_topic_with_anyone_else_on_it_is_refused(source, publishers, matched, reason):
     with pytest.raises(InvalidMessage, match=reason.replace("(", r"\(").replace(")", r"\)")):
-        source.admit(publishers, matched, NOW, 1, NOW)
+        source.admit(publishers, matched, NOW, NOW)
 
 
 def test_replayed_reordered_stale_and_future_messages_are_refused(source):
-    source.admit([MONITOR], 1, NOW, 5, NOW)
-    with pytest.raises(InvalidMessage, match="replayed or out of order"):
-        source.admit([MONITOR], 1, NOW + 1, 5, NOW + 2)  # same sequence number again
+    source.admit([MONITOR], 1, NOW, NOW)
     with pytest.raises(InvalidMessage, match="out of order or replayed"):
-        source.admit([MONITOR], 1, NOW - 1, 6, NOW)  # source stamp going backwards
+        source.admit([MONITOR], 1, NOW, NOW + 2)  # the same stamp again
+    with pytest.raises(InvalidMessage, match="out of order or replayed"):
+        source.admit([MONITOR], 1, NOW - 1, NOW)  # stamps going backwards
     with pytest.raises(InvalidMessage, match="stale: stamped 300 ms ago"):
-        source.admit([MONITOR], 1, NOW - 300_000_000, 7, NOW)
+        source.admit([MONITOR], 1, NOW - 300_000_000, NOW)
     with pytest.raises(InvalidMessage, match="100 ms in the future"):
-        source.admit([MONITOR], 1, NOW + 100_000_000, 7, NOW)
-    source.admit([MONITOR], 1, NOW + 1, 7, NOW + 1)
+        source.admit([MONITOR], 1, NOW + 100_000_000, NOW)
+    source.admit([MONITOR], 1, NOW + 1, NOW + 1)
 
 
-def test_a_restarted_trusted_node_starts_a_new_sequence(source):
-    source.admit([MONITOR], 1, NOW, 100, NOW)
+def test_a_restarted_trusted_node_starts_its_stamps_over(source):
+    source.admit([MONITOR], 1, NOW + 100, NOW + 100)
+    with pytest.raises(InvalidMessage, match="out of order or replayed"):
+        source.admit([MONITOR], 1, NOW + 1, NOW + 100)
     restarted = Publisher("/", "safety_monitor", b"\x03")
-    source.admit([restarted], 1, NOW + 1, 1, NOW + 1)
+    source.admit([restarted], 1, NOW + 1, NOW + 100)
 
 
 def test_stamps_must_increase():

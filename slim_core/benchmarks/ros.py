@@ -46,7 +46,7 @@ def register(bench: argparse._SubParsersAction) -> None:
     parser.add_argument("--unthrottled-seconds", type=float, default=8.0, help="measured seconds of the lockstep run (default 8)")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds after start-up before measuring (default 2)")
     parser.add_argument("--realtime-priority", type=int, default=10,
-                        help="SCHED_FIFO priority of the control-loop nodes in runs 1-2 (default 10; 0 = normal)")
+                        help="SCHED_FIFO priority of executor and monitor in runs 1-3, the simulator one above (default 10; 0 = normal)")
     parser.set_defaults(run=lambda args: report(
         run(args.seconds, args.unthrottled_seconds, args.warmup, args.realtime_priority), args.json))
 
@@ -145,11 +145,12 @@ def _bare_world_realtime_factor(steps: int = 200) -> float:
 
 
 def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float = 2.0, priority: int = 10) -> dict:
-    from slim_core.runtime.graph import GOAL_GRAPH
+    from slim_core.runtime.graph import EXECUTORS, GOAL_GRAPH, executor_choice
     from slim_core.runtime.netns import reexec_confined, require_confinement
 
     if seconds <= 0 or unthrottled_seconds <= 0 or warmup < 0:
         raise ValueError("--seconds and --unthrottled-seconds must be > 0, --warmup >= 0")
+    executor = EXECUTORS[executor_choice()]  # the nodes' (SLIM_ROS_EXECUTOR): a bad value fails here, not in each node
     reexec_confined()
     require_confinement("slim bench ros")
     root = Path(tempfile.mkdtemp(prefix="slim-bench-ros-"))
@@ -227,7 +228,7 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "rate_target_met": abs(rate - requested) <= TARGET_RATE_TOLERANCE * requested,
         "latency_target_met": realtime["obs_to_cmd_latency_ms_p90"] < TARGET_LATENCY_P90_MS,
         "realtime_priority": priority,
-        "executor": "rclpy SingleThreadedExecutor, one process per node",
+        "executor": f"rclpy {executor}, one process per node",
         "cpus": os.cpu_count(),
         "seconds": seconds,
     }

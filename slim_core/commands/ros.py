@@ -45,7 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run_parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: until Ctrl-C)")
     run_parser.add_argument("--real-time-factor", type=float, default=1.0, help="simulated / wall time; 0 = as fast as the graph answers")
     run_parser.add_argument("--realtime-priority", type=int, default=0,
-                            help="run sim, executor and monitor under SCHED_FIFO at this priority (needs root; e.g. 10)")
+                            help="run executor and monitor under SCHED_FIFO at this priority, the simulator one above (needs root; e.g. 10)")
     run_parser.add_argument("--params", help="params YAML (default: slim_ros/config/slim_ros.yaml)")
     run_parser.add_argument("--skills-only", action="store_true",
                             help="without the goal layer (hrl_controller, waypoint_planner): only sim, executor, monitor")
@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     from slim_core.runtime.graph import GOAL_GRAPH, PARAMS_FILE, SKILL_GRAPH, Graph
     from slim_core.runtime.netns import reexec_confined
 
-    if args.duration < 0 or args.real_time_factor < 0 or not 0 <= args.realtime_priority <= 99:
-        print("slim ros run: --duration and --real-time-factor must be >= 0, --realtime-priority in 0..99", file=sys.stderr)
+    if args.duration < 0 or args.real_time_factor < 0 or not 0 <= args.realtime_priority <= 98:
+        print("slim ros run: --duration and --real-time-factor must be >= 0, --realtime-priority in 0..98 (the simulator runs one above)", file=sys.stderr)
         return 2
     if args.record and Path(args.record).exists():
         print(f"slim ros run: {args.record} already exists; choose a new bag folder", file=sys.stderr)

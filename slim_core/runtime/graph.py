@@ -29,6 +29,18 @@ SKILL_GRAPH = NODES[:3]  # a fixed skill: simulator, executor, monitor
 GOAL_GRAPH = NODES[:5]  # + the goal layer: controller and planner
 BASELINE_NODE = "hold_responder"  # benchmarks only: the latency floor of one round trip
 READY_MARK = "ready"
+# The rclpy executor every node spins on (slim_ros.plumbing.run), by environment variable.
+EXECUTOR_VARIABLE = "SLIM_ROS_EXECUTOR"
+EXECUTORS = {"events": "EventsExecutor", "single": "SingleThreadedExecutor"}  # the first is the default
+
+
+def executor_choice() -> str:
+    """``SLIM_ROS_EXECUTOR``'s executor (a key of ``EXECUTORS``); ValueError for another value."""
+    choice = os.environ.get(EXECUTOR_VARIABLE, next(iter(EXECUTORS)))
+    if choice not in EXECUTORS:
+        raise ValueError(f"{EXECUTOR_VARIABLE} must be one of {', '.join(EXECUTORS)}, got {choice!r}")
+    return choice
+STACKS_SIGNAL = signal.SIGUSR2  # a node writes every thread's stack to its log on it (faulthandler)
 
 
 def ros_value(value: object) -> str:
@@ -90,16 +102,19 @@ def _child_setup(realtime_priority: int):
     return setup
 
 
-# Nodes on the observation -> command path; the recorder stays at normal priority.
-CONTROL_LOOP = ("panda_sim", "skill_executor", "safety_monitor", BASELINE_NODE)
+# Nodes on the observation -> command path, and their SCHED_FIFO priority above the base one; the
+# recorder and the goal layer stay at normal priority. The simulator is the robot: one above, it takes
+# the monitor's command at once, which at one level waited for a core behind the work the executor and
+# the monitor start on that same command (acting and judging ahead: ->sim p50 4-6 ms in traced windows).
+CONTROL_LOOP = {"panda_sim": 1, "skill_executor": 0, "safety_monitor": 0, BASELINE_NODE: 0}
 
 
 @dataclass
 class Graph:
     """Node processes of one graph run.
 
-    ``realtime_priority`` > 0 runs the control-loop nodes under SCHED_FIFO (needs root or an
-    rtprio limit); 0 keeps normal scheduling.
+    ``realtime_priority`` > 0 runs the control-loop nodes under SCHED_FIFO at that priority, the
+    simulator one above (``CONTROL_LOOP``; needs root or an rtprio limit); 0 keeps normal scheduling.
     """
 
     log_dir: Path
@@ -115,7 +130,7 @@ class Graph:
         env = node_environment()
         for node in nodes:
             log = (self.log_dir / f"{node}.log").open("wb")
-            priority = self.realtime_priority if node in CONTROL_LOOP else 0
+            priority = self.realtime_priority + CONTROL_LOOP[node] if self.realtime_priority and node in CONTROL_LOOP else 0
             self.processes[node] = subprocess.Popen(
                 node_command(node, self.params_file, self.overrides.get(node)), stdout=log, stderr=subprocess.STDOUT,
                 env=env, preexec_fn=_child_setup(priority), process_group=0,
@@ -142,7 +157,7 @@ class Graph:
         self.processes[node].send_signal(signum)
 
     def stop(self, timeout_s: float = 10.0) -> dict[str, int]:
-        """SIGINT every node (clean shutdown), SIGKILL what is still alive after timeout_s."""
+        """SIGINT every node (clean shutdown), SIGKILL what is still alive after timeout_s (its stacks logged first)."""
         for proc in self.processes.values():
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
@@ -151,6 +166,8 @@ class Graph:
             try:
                 codes[node] = proc.wait(timeout_s)
             except subprocess.TimeoutExpired:
+                proc.send_signal(STACKS_SIGNAL)  # its threads' stacks go to its log: where it hangs
+                time.sleep(1.0)
                 proc.kill()
                 codes[node] = proc.wait()
         return codes

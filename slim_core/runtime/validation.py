@@ -59,14 +59,16 @@ def check_stamp(stamp_ns: int, now_ns: int, policy: StampPolicy, what: str) -> N
 
 
 class StampOrder:
-    """Each accepted stamp must be later than the last one: replays and reordering are refused."""
+    """Each accepted stamp must be later than the last one: replays and reordering are refused.
+    With ``repeats`` a stamp may come again (several messages about the same state), never an older one."""
 
-    def __init__(self, what: str) -> None:
+    def __init__(self, what: str, repeats: bool = False) -> None:
         self.what = what
+        self.repeats = repeats
         self.last_ns: int | None = None
 
     def check(self, stamp_ns: int) -> None:
-        if self.last_ns is not None and stamp_ns <= self.last_ns:
+        if self.last_ns is not None and (stamp_ns < self.last_ns or stamp_ns == self.last_ns and not self.repeats):
             raise InvalidMessage(f"{self.what} is out of order or replayed: stamped {(self.last_ns - stamp_ns) * 1e-6:.1f} ms "
                                  "before (or at) the last one accepted")
         self.last_ns = stamp_ns
@@ -91,21 +93,21 @@ class TrustedSource:
     rclpy does not say which publisher sent a message, so the topic as a whole is judged:
     every publisher the graph lists must be the trusted node, exactly one, and the DDS match
     count must agree (a publisher matched before the graph has named it counts as a stranger).
-    Each message's stamp (its header stamp where it has one that says when its content was
-    true, as the observation's; else rclpy's MessageInfo source timestamp) and its publication
-    sequence number must then be fresh and increasing. Node names can be forged by anyone on
-    the DDS domain: on a real network, SROS2 (DDS-Security) is what authenticates publishers.
+    Each message's header stamp must then be fresh and later than the last one accepted (with
+    ``repeats``, not earlier): a replayed or reordered message is refused. Node names can be forged
+    by anyone on the DDS domain: on a real network, SROS2 (DDS-Security) is what authenticates
+    publishers.
     """
 
-    def __init__(self, topic: str, trusted: Publisher, policy: StampPolicy) -> None:
+    def __init__(self, topic: str, trusted: Publisher, policy: StampPolicy, repeats: bool = False) -> None:
         self.topic = topic
         self.trusted = trusted
         self.policy = policy
+        self.repeats = repeats
         self._gid: bytes | None = None
-        self._sequence = 0
-        self._source = StampOrder(f"message on {topic}")
+        self._source = StampOrder(f"message on {topic}", repeats)
 
-    def admit(self, publishers: list[Publisher], matched: int, source_ns: int, sequence: int | None, now_ns: int) -> None:
+    def admit(self, publishers: list[Publisher], matched: int, stamp_ns: int, now_ns: int) -> None:
         """Raises InvalidMessage unless this message, given the topic's publishers, may be acted on."""
         strangers = sorted({p.name for p in publishers if (p.namespace, p.node) != (self.trusted.namespace, self.trusted.node)})
         if strangers:
@@ -114,14 +116,11 @@ class TrustedSource:
         if len(publishers) != 1 or matched != 1:
             raise InvalidMessage(f"{self.topic} has {matched} matched publisher(s) and the graph names {len(publishers)}: "
                                  f"cannot tell that the message comes from {self.trusted.name}")
-        if publishers[0].gid != self._gid:  # the trusted node restarted: its sequence starts over
-            self._gid, self._sequence = publishers[0].gid, 0
-            self._source = StampOrder(f"message on {self.topic}")
-        check_stamp(source_ns, now_ns, self.policy, f"message on {self.topic}")
-        if sequence is not None and sequence <= self._sequence:
-            raise InvalidMessage(f"message on {self.topic} is replayed or out of order (sequence {sequence} after {self._sequence})")
-        self._source.check(source_ns)
-        self._sequence = sequence if sequence is not None else self._sequence
+        if publishers[0].gid != self._gid:  # the trusted node restarted: its stamps start over
+            self._gid = publishers[0].gid
+            self._source = StampOrder(f"message on {self.topic}", self.repeats)
+        check_stamp(stamp_ns, now_ns, self.policy, f"message on {self.topic}")
+        self._source.check(stamp_ns)
 
 
 class RateLimit:

@@ -3,7 +3,7 @@
 The slim graph on a real ROS 2 Jazzy install: simulator, skill executor, safety monitor, the
 goal layer (hrl_controller, waypoint_planner) and (optionally) the MCAP recorder, all reading
 one params file. ``realtime_priority`` > 0 starts
-the control-loop nodes under ``chrt -f`` (SCHED_FIFO; needs CAP_SYS_NICE or an rtprio limit).
+the control-loop nodes under ``chrt -f`` (SCHED_FIFO, panda_sim one above; needs CAP_SYS_NICE or an rtprio limit).
 Without ros2 launch (PyPI wheels), `slim ros run` starts the same graph.
 """
 
@@ -15,17 +15,17 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-CONTROL_LOOP = ("panda_sim", "skill_executor", "safety_monitor")
+CONTROL_LOOP = {"panda_sim": 1, "skill_executor": 0, "safety_monitor": 0}  # SCHED_FIFO above realtime_priority: the robot first
 GOAL_LAYER = ("hrl_controller", "waypoint_planner")
 
 
 def _nodes(context):
     params = LaunchConfiguration("params_file").perform(context)
     priority = int(LaunchConfiguration("realtime_priority").perform(context))
-    prefix = f"chrt -f {priority}" if priority > 0 else None
     nodes = [
-        Node(package="slim_ros", executable=name, name=name, parameters=[params], output="screen", prefix=prefix)
-        for name in CONTROL_LOOP
+        Node(package="slim_ros", executable=name, name=name, parameters=[params], output="screen",
+             prefix=f"chrt -f {priority + offset}" if priority > 0 else None)
+        for name, offset in CONTROL_LOOP.items()
     ]
     nodes += [Node(package="slim_ros", executable=name, name=name, parameters=[params], output="screen") for name in GOAL_LAYER]
     if LaunchConfiguration("record").perform(context).lower() in ("true", "1"):

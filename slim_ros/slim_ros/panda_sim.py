@@ -65,9 +65,10 @@ class PandaSim(Node):
         self.pub_clock = self.create_publisher(Clock, rec.CLOCK, qos(rec.CLOCK)) if self.publish_clock else None
         self.pub_episode = self.create_publisher(Int64, rec.EPISODE, qos(rec.EPISODE))
         self.published_episode: int | None = None
-        # Arm commands are applied only from the safety monitor (p["command_source"]), in its
-        # publishing order (the middleware's sequence numbers: a replay or reordering is refused).
-        self.command_source = SourceCheck(self, rec.ARM_COMMAND, p["command_source"], self.stamp_policy)
+        # Arm commands are applied only from the safety monitor (p["command_source"]), in the order of
+        # the states they answer (their stamps): one for an older state than the last is refused, a hold
+        # and a command for the same state share its stamp.
+        self.command_source = SourceCheck(self, rec.ARM_COMMAND, p["command_source"], self.stamp_policy, repeats=True)
         self.command_source.subscription = self.create_subscription(
             Joy, rec.ARM_COMMAND, guarded(self.on_command, self.failed), qos(rec.ARM_COMMAND))
         self.create_subscription(Int64, rec.RESET, guarded(self.on_reset, self.failed), qos(rec.RESET))
@@ -118,14 +119,14 @@ class PandaSim(Node):
             return self.loop.sim_time_ns
         return self.get_clock().now().nanoseconds
 
-    def on_command(self, msg: Joy, info: dict) -> None:
+    def on_command(self, msg: Joy) -> None:
         received = time.perf_counter()
         now = self.now_ns()
         try:
-            self.command_source.admit(info)
             action = joy_to_action(msg, now, self.frames, self.stamp_policy)
             if self.lockstep and stamp_ns(msg.header.stamp) != self.state_ns:
                 raise InvalidMessage("lockstep: not the answer to the current state")
+            self.command_source.admit(stamp_ns(msg.header.stamp), now)  # last: a refused command sets no order
         except InvalidMessage as error:
             self.reject(str(error))
             return

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import faulthandler
 import inspect
 import json
 import signal
@@ -16,7 +17,8 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -25,6 +27,7 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.recording.messages import fill_ros_message
 from slim_core.recording.messages import stamp_to_ns as stamp_ns  # one stamp conversion, re-exported for the nodes
+from slim_core.runtime.graph import STACKS_SIGNAL, executor_choice
 from slim_core.runtime.netns import require_confinement
 from slim_core.runtime.topics import LINKS
 from slim_core.runtime.validation import InvalidMessage, Publisher, StampPolicy, TrustedSource, validate_arm_command
@@ -73,32 +76,26 @@ def joy_to_action(msg: Any, now_ns: int, frames: tuple[str, ...], stamp_policy: 
 
 
 class SourceCheck:
-    """A ``TrustedSource`` for one of a node's subscriptions: call ``admit(info)`` in its callback
-    (subscribe with a two-argument callback to get rclpy's MessageInfo).
+    """A ``TrustedSource`` for one of a node's subscriptions: call ``admit(stamp, now)`` in its callback.
 
     The graph's list of the topic's publishers is asked for again only when the DDS match count
     changes, after a refused message, or ``LIST_REFRESH_S`` after the last time: the query took a
-    quarter of a millisecond, on every observation before the monitor could judge its command. A
-    publisher that replaces the trusted one in between starts its sequence numbers over, and its
-    messages are refused as out of order until the list is asked for again."""
+    quarter of a millisecond, on every observation before the monitor could judge its command."""
 
     LIST_REFRESH_S = 0.5
 
-    def __init__(self, node: Node, topic: str, trusted_node: str, policy: StampPolicy) -> None:
+    def __init__(self, node: Node, topic: str, trusted_node: str, policy: StampPolicy, repeats: bool = False) -> None:
         self.node = node
-        self.source = TrustedSource(topic, Publisher(node.get_namespace(), trusted_node), policy)
+        self.source = TrustedSource(topic, Publisher(node.get_namespace(), trusted_node), policy, repeats)
         self.subscription: Any = None
         self._listed: tuple[float, int, list[Publisher]] | None = None  # (when, match count, publishers)
 
-    def admit(self, info: Mapping[str, Any], header_stamp_ns: int | None = None) -> None:
-        """Raises InvalidMessage unless the message with this MessageInfo may be acted on. Its age and
-        order are judged by ``header_stamp_ns`` against the node's clock (the graph's time) when given,
-        else by the DDS source timestamp against the wall clock."""
+    def admit(self, stamp_ns: int, now_ns: int) -> None:
+        """Raises InvalidMessage unless the message stamped ``stamp_ns`` (its header's, in the graph's
+        time) may be acted on at ``now_ns``."""
         matched, publishers = self._publishers()
-        stamp, now = ((int(info["source_timestamp"]), time.time_ns()) if header_stamp_ns is None
-                      else (header_stamp_ns, self.node.get_clock().now().nanoseconds))
         try:
-            self.source.admit(publishers, matched, stamp, info.get("publication_sequence_number"), now)
+            self.source.admit(publishers, matched, stamp_ns, now_ns)
         except InvalidMessage:
             self._listed = None
             raise
@@ -176,9 +173,8 @@ def report_timings(node: Node, name: str, seconds: list[float], count_key: str, 
 
 
 def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
-    """``callback`` (a subscription's or timer's) that never raises: an exception is passed to
-    ``on_failure`` as one line and the node runs on. Keeps the callback's arity, which rclpy
-    reads to decide whether to pass MessageInfo."""
+    """``callback`` (a subscription's, taking the message, or a timer's, taking nothing) that never
+    raises: an exception is passed to ``on_failure`` as one line and the node runs on."""
 
     def failed(error: Exception) -> None:
         try:
@@ -186,23 +182,16 @@ def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
         except Exception:  # noqa: BLE001 - the report itself failed (context going down): nothing left to tell
             pass
 
-    arity = len(inspect.signature(callback).parameters)
-    if arity == 0:
+    if not inspect.signature(callback).parameters:
         def wrapper():
             try:
                 callback()
             except Exception as error:  # noqa: BLE001 - the node must outlive any one callback
                 failed(error)
-    elif arity == 1:
+    else:
         def wrapper(msg):
             try:
                 callback(msg)
-            except Exception as error:  # noqa: BLE001
-                failed(error)
-    else:
-        def wrapper(msg, info):
-            try:
-                callback(msg, info)
             except Exception as error:  # noqa: BLE001
                 failed(error)
     return wrapper
@@ -213,9 +202,16 @@ STOP_POLL_S = 0.1
 
 
 def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:
-    """Start node(s) on one SingleThreadedExecutor; shut down cleanly on Ctrl-C / SIGINT / SIGTERM.
+    """Start node(s) on one executor; shut down cleanly on Ctrl-C / SIGINT / SIGTERM.
 
-    The MultiThreadedExecutor of rclpy 7.1.6 collapses to a few Hz, hence single-threaded.
+    The executor is rclpy's EventsExecutor (``rclpy.experimental``): it dispatches each message as
+    the middleware reports it, where the SingleThreadedExecutor rebuilds its wait set from every
+    entity of the node in Python on every wake-up. On the 2-core VM that cost about 0.4 ms per hop,
+    three hops from observation to command (README, ROS *Speed*). ``SLIM_ROS_EXECUTOR=single``
+    selects the SingleThreadedExecutor instead. Its MultiThreadedExecutor collapses to a few Hz in
+    rclpy 7.1.6. The EventsExecutor of this release raises SystemError on a callback that asks for
+    MessageInfo, so no slim callback does: stamps come from the messages' headers.
+
     The network rule is checked before rclpy touches DDS.
 
     The signals are this function's, not rclpy's: rclpy's handler shuts the context down from
@@ -227,14 +223,17 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
     """
     factories = node_factory if isinstance(node_factory, tuple) else (node_factory,)
     require_confinement("this node")
+    executor_class = chosen_executor()
+    faulthandler.register(STACKS_SIGNAL, all_threads=True)  # a hang's report: Graph.stop sends it before SIGKILL
     stop: list[int] = []
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda received, frame: stop.append(received))
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes: list[Node] = []
     code = 0
+    executor = None
     try:
-        executor = SingleThreadedExecutor()
+        executor = executor_class()
         for factory in factories:
             nodes.append(factory())
             executor.add_node(nodes[-1])
@@ -250,6 +249,19 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+            if executor is not None:
+                executor.remove_node(node)
             node.destroy_node()
+        if executor is not None:
+            executor.shutdown()
         rclpy.try_shutdown()
     return code
+
+
+def chosen_executor() -> Callable[[], Executor]:
+    """The executor class ``SLIM_ROS_EXECUTOR`` names (``slim_core.runtime.graph.EXECUTORS``)."""
+    try:
+        choice = executor_choice()
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
+    return EventsExecutor if choice == "events" else SingleThreadedExecutor

@@ -3,15 +3,17 @@
 Every requested arm command is validated, then forwarded, clamped or replaced by a hold so
 that the state one control step ahead stays safe under the training indicator I(s)
 (``slim_core.runtime.monitor``). Publishes the indicator of the observed state and the
-decision on /slim/safety; holds the arm when requests stop arriving.
+decision on /slim/safety; holds the arm when requests stop arriving. A request is stamped with
+the observation it answers and judged against that one (one that overtook its observation waits
+for it); holds are stamped with the latest observation's stamp.
 
 With ``judge_ahead`` it judges the executor's next command while the robot steps (``SafetyMonitor.judge_ahead``:
 the same policy file as skill_executor, and the skill on /slim/skill): a command that arrives as predicted is
 decided without waiting for its rollouts.
 
-With ``lockstep`` (``slim_core.runtime.lockstep``) it judges each request against the observation
-it answers (same stamp; a request that overtook its observation waits for it), takes a
-republished observation once, and sends no watchdog holds: the simulator waits for the answer.
+With ``lockstep`` (``slim_core.runtime.lockstep``) a request waits for its observation even before
+the first one, a republished observation is taken once, and no watchdog holds are sent: the
+simulator waits for the answer.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ class SafetyMonitorNode(Node):
         self.observed_ns: int | None = None  # the stamp (the state's time) of the observation commands are judged against
         self.request_order = StampOrder("arm command request")
         self.lockstep = lockstep
-        self.waiting_request: tuple[int, object, str] | None = None  # lockstep: (stamp, action, frame) ahead of its observation
+        self.waiting_request: tuple[int, object, str] | None = None  # (stamp, action, frame) ahead of its observation
         self.report = Reporter(self)
         self.decide_s: list[float] = []
         self.judged_ahead = 0
@@ -126,12 +128,12 @@ class SafetyMonitorNode(Node):
     def now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def on_observation(self, msg: JointState, info: dict) -> None:
+    def on_observation(self, msg: JointState) -> None:
         stamp = stamp_ns(msg.header.stamp)
         if self.lockstep and stamp == self.observed_ns:
             return  # the simulator republished the state it waits on: judged once
         try:
-            self.observation_source.admit(info, stamp)
+            self.observation_source.admit(stamp, self.now_ns())
             self.monitor.observe(*observation_parts(msg.name, msg.position))
         except ValueError as error:  # InvalidMessage, or a state the monitor refuses: it now holds
             self.observed_ns = None
@@ -153,7 +155,10 @@ class SafetyMonitorNode(Node):
             return
         self.watchdog.feed(now)
         self.holding_reported = False
-        if self.lockstep and (self.observed_ns is None or stamp > self.observed_ns):
+        # A request is stamped with the state it answers. One that overtook its observation (the executor heard
+        # it first) waits for it; judged against the latest, it was judged against the state before (with the
+        # EventsExecutor, unthrottled: half the decisions, none judged ahead).
+        if (self.observed_ns is None and self.lockstep) or (self.observed_ns is not None and stamp > self.observed_ns):
             self.waiting_request = (stamp, action, msg.header.frame_id)  # judged when its observation is in
             return
         self.judge(stamp, action, msg.header.frame_id)
@@ -205,7 +210,11 @@ class SafetyMonitorNode(Node):
             why = "no command received yet" if silence is None else f"no command for {silence:.2f} s"
             self.report(m.WARN, f"{why}: holding the arm")
             self.holding_reported = True
-        self.send(now, hold_action(self.close_gripper))
+        self.send(self.hold_stamp(now), hold_action(self.close_gripper))
+
+    def hold_stamp(self, now: int) -> int:
+        """A hold answers the latest observation: its stamp (commands are stamped with their state), else now."""
+        return self.observed_ns if self.observed_ns is not None else now
 
     def send(self, stamp: int, action, frame_id: str | None = None) -> None:
         self.pub_cmd.publish(to_msg(Joy, m.arm_command(stamp, action, frame_id or self.frames[0])))
@@ -213,7 +222,7 @@ class SafetyMonitorNode(Node):
     def failed(self, reason: str) -> None:
         """A callback raised: hold the arm and say so."""
         self.report(m.ERROR, f"{reason}: holding the arm")
-        self.send(self.now_ns(), hold_action(self.close_gripper))
+        self.send(self.hold_stamp(self.now_ns()), hold_action(self.close_gripper))
 
     @staticmethod
     def describe(decision: Decision) -> str:

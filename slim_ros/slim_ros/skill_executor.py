@@ -115,15 +115,14 @@ class SkillExecutorNode(Node):
         self.get_logger().info("skill z = [" + ", ".join(f"{v:+.3f}" for v in z) + "]")
 
     def on_observation(self, msg: JointState) -> None:
-        received = self.get_clock().now().nanoseconds
         try:
             values, gripper = observation_parts(msg.name, msg.position)
             values = validate_observation(values)
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
-        if self.turns is None:
-            self.answer(values, received, gripper)
+        if self.turns is None:  # stamped with the state it answers: the monitor judges it against that one
+            self.answer(values, stamp_ns(msg.header.stamp), gripper)
             return
         self.turns.observe(stamp_ns(msg.header.stamp), values)
         self.take_turns()
