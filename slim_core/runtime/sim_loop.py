@@ -115,6 +115,10 @@ class RealTimePacer:
         self._steps += 1
 
 
+# The share of a period the simulator waits for the answer to an observation before it steps without
+# it (a hold, or the last command that came in); a later answer is applied a step late.
+ANSWER_WINDOW = 0.9
+
 # Simulated time starts here, not at 0: a zero stamp means "unset" in ROS.
 SIM_CLOCK_START_NS = 1_000_000_000
 

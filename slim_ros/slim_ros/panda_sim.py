@@ -30,7 +30,7 @@ from std_msgs.msg import Int64
 from slim_core.layout import OBS
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
-from slim_core.runtime.sim_loop import RealTimePacer, SimLoop
+from slim_core.runtime.sim_loop import ANSWER_WINDOW, RealTimePacer, SimLoop
 from slim_core.runtime.validation import InvalidMessage, RateLimit, StampPolicy, validate_reset_seed
 from slim_core.world.world import NO_TIME_LIMIT, PandaWorld, WorldConfig
 from slim_ros.plumbing import Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, run, stamp_ns, to_msg
@@ -149,7 +149,7 @@ class PandaSim(Node):
         # one that has not come within a period is given up: hold. With nobody to answer
         # (the simulator alone), nothing is waited for and the timer keeps the rate.
         answering = self.command_source.subscription.get_publisher_count() > 0
-        if answering and waiting is not None and now - waiting < self.period * 0.9:
+        if answering and waiting is not None and now - waiting < self.period * ANSWER_WINDOW:
             return
         if self.pacer is None or self.pacer.due(now):
             self.advance()

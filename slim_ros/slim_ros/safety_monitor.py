@@ -32,6 +32,7 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision, SafetyMonitor, hold_action
+from slim_core.runtime.sim_loop import ANSWER_WINDOW
 from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, observation_parts
 from slim_core.world.world import WorldConfig
 from slim_ros.plumbing import (Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, report_timings, run,
@@ -68,6 +69,7 @@ class SafetyMonitorNode(Node):
                                   "as JSON here on shutdown")
 
         config = WorldConfig(control_hz=control_hz)
+        self.control_period_s = config.control_dt
         # One MuJoCo thread: at real-time priority, a twin on both cores starved the executor and the simulator.
         self.monitor = SafetyMonitor.for_world(config, clamp_levels, twin_threads=1)
         self.watchdog = CommandWatchdog(timeout_s)
@@ -184,8 +186,18 @@ class SafetyMonitorNode(Node):
             self.last_sent = (self.observed_ns, m.transmitted_action(decision.action))
             self.judge_next(self.last_sent[1])
 
+    def in_time(self) -> bool:
+        """The last command went out within the simulator's answer window: the next observation is the state
+        it leads to. A late one is applied a step late, to another state: judging ahead from it wasted 30-40 ms,
+        the next observation waited for that, its command was late in turn, and the graph stayed a step behind
+        (traced: 19.4 Hz at 20 Hz with every decision judged on arrival for as long as it lasted)."""
+        return (self.now_ns() - self.last_sent[0]) * 1e-9 < ANSWER_WINDOW * self.control_period_s
+
     def judge_next(self, sent) -> None:
-        """Judge the command skill_executor will send once ``sent`` has been played (``SafetyMonitor.judge_ahead``)."""
+        """Judge the command skill_executor will send once ``sent`` has been played (``SafetyMonitor.judge_ahead``),
+        if it was sent in time."""
+        if not self.in_time():
+            return
         try:
             self.monitor.judge_ahead(sent, self.predicted_command)
         except (ValueError, FloatingPointError) as error:  # the next command is judged when it arrives
