@@ -73,6 +73,16 @@ def test_stamps_must_increase():
     order.check(11)
 
 
+def test_stamps_of_one_state_may_repeat_but_never_go_back():
+    """The simulator's commands: a hold and a command for the same state share its stamp."""
+    order = StampOrder("message on /slim/arm_command", repeats=True)
+    order.check(10)
+    order.check(10)
+    with pytest.raises(InvalidMessage, match="out of order or replayed"):
+        order.check(9)
+    order.check(11)
+
+
 def test_resets_are_validated_and_rate_limited():
     assert validate_reset_seed(7) == 7 and validate_reset_seed(0) == 0
     assert validate_reset_seed(-1) is None  # the world's own next seed

@@ -29,6 +29,7 @@ SKILL_GRAPH = NODES[:3]  # a fixed skill: simulator, executor, monitor
 GOAL_GRAPH = NODES[:5]  # + the goal layer: controller and planner
 BASELINE_NODE = "hold_responder"  # benchmarks only: the latency floor of one round trip
 READY_MARK = "ready"
+STACKS_SIGNAL = signal.SIGUSR2  # a node writes every thread's stack to its log on it (faulthandler)
 # The rclpy executor every node spins on (slim_ros.plumbing.run), by environment variable.
 EXECUTOR_VARIABLE = "SLIM_ROS_EXECUTOR"
 EXECUTORS = {"events": "EventsExecutor", "single": "SingleThreadedExecutor"}  # the first is the default
@@ -40,7 +41,6 @@ def executor_choice() -> str:
     if choice not in EXECUTORS:
         raise ValueError(f"{EXECUTOR_VARIABLE} must be one of {', '.join(EXECUTORS)}, got {choice!r}")
     return choice
-STACKS_SIGNAL = signal.SIGUSR2  # a node writes every thread's stack to its log on it (faulthandler)
 
 
 def ros_value(value: object) -> str:

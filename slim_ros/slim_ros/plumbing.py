@@ -18,7 +18,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -259,9 +258,17 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
 
 
 def chosen_executor() -> Callable[[], Executor]:
-    """The executor class ``SLIM_ROS_EXECUTOR`` names (``slim_core.runtime.graph.EXECUTORS``)."""
+    """The executor class ``SLIM_ROS_EXECUTOR`` names (``slim_core.runtime.graph.EXECUTORS``); an rclpy
+    without the EventsExecutor (older Jazzy releases) gets the SingleThreadedExecutor, and says so."""
     try:
         choice = executor_choice()
     except ValueError as error:
         raise SystemExit(str(error)) from None
-    return EventsExecutor if choice == "events" else SingleThreadedExecutor
+    if choice == "single":
+        return SingleThreadedExecutor
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:
+        print("this rclpy has no EventsExecutor: spinning on the SingleThreadedExecutor (slower)", file=sys.stderr)
+        return SingleThreadedExecutor
+    return EventsExecutor
