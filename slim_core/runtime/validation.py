@@ -68,7 +68,7 @@ class StampOrder:
         self.last_ns: int | None = None
 
     def check(self, stamp_ns: int) -> None:
-        if self.last_ns is not None and (stamp_ns < self.last_ns or stamp_ns == self.last_ns and not self.repeats):
+        if self.last_ns is not None and (stamp_ns < self.last_ns or (stamp_ns == self.last_ns and not self.repeats)):
             raise InvalidMessage(f"{self.what} is out of order or replayed: stamped {(self.last_ns - stamp_ns) * 1e-6:.1f} ms "
                                  "before (or at) the last one accepted")
         self.last_ns = stamp_ns
@@ -103,7 +103,6 @@ class TrustedSource:
         self.topic = topic
         self.trusted = trusted
         self.policy = policy
-        self.repeats = repeats
         self._gid: bytes | None = None
         self._source = StampOrder(f"message on {topic}", repeats)
 
@@ -118,7 +117,7 @@ class TrustedSource:
                                  f"cannot tell that the message comes from {self.trusted.name}")
         if publishers[0].gid != self._gid:  # the trusted node restarted: its stamps start over
             self._gid = publishers[0].gid
-            self._source = StampOrder(f"message on {self.topic}", self.repeats)
+            self._source.last_ns = None
         check_stamp(stamp_ns, now_ns, self.policy, f"message on {self.topic}")
         self._source.check(stamp_ns)
 
