@@ -248,11 +248,14 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
-            if executor is not None:
-                executor.remove_node(node)
-            node.destroy_node()
+        # The executor lets go of the nodes' entities before they are destroyed. The other order
+        # hangs the EventsExecutor (rclpy 7.1.5) now and then: its shutdown unregisters each event
+        # handler's callback, which then destroys the handler inside the callback registry's lock
+        # while a DDS listener thread waits on that lock (1 in 4 `slim ros run` stops).
         if executor is not None:
             executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
     return code
 
