@@ -122,9 +122,11 @@ def test_overlapped_update_learns_from_the_policy_one_iteration_back_reproducibl
         assert torch.allclose(Actor.log_prob(arm, gripper, pending.arm_actions, pending.gripper_actions), pending.log_probs, atol=1e-5)
         assert not torch.allclose(Actor.log_prob(*learnt, pending.arm_actions, pending.gripper_actions), pending.log_probs, atol=1e-5)
 
-    # Two runs of one seed give bitwise the same learner, whatever the threads' timing.
+    # Two runs of one seed give bitwise the same learner, whatever the threads' timing and the
+    # world's thread count.
     overlap.train_iteration()
-    again = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path / "again", seed=5, threads=1, world_config=SHORT_EPISODES)
+    again = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path / "again", seed=5, threads=1, world_config=SHORT_EPISODES, world_threads=2)
+    assert again.world.n_threads == 2 and overlap.world.n_threads == 1
     again.train_iteration(), again.train_iteration()
     _assert_same_state(overlap.algorithm.state_dict(), again.algorithm.state_dict())
     # Acting draws from the learner's own generator, never from the global stream the update's
@@ -193,6 +195,10 @@ def test_cli_train_set_overrides_and_resume_conflicts(tmp_path, capsys):
     assert main(args[:-3] + ["--out", str(tmp_path / "bad"), "--set", "no_such_field=1"]) == 2
     assert "no_such_field" in capsys.readouterr().err
     assert main(args[:-3] + ["--out", str(tmp_path / "bad"), "--set", "n_envs=2.5"]) == 2
+    for bad_threads in (["--threads", "0"], ["--world-threads", "-1"]):
+        capsys.readouterr()
+        assert main(args[:-3] + ["--out", str(tmp_path / "bad"), *bad_threads]) == 2
+        assert "--threads must be >= 1 and --world-threads >= 0" in capsys.readouterr().err
     for conflicting in (["--config", "lsd"], ["--seed", "3"], ["--n-envs", "8"], ["--set", "reach_eps=1"]):
         capsys.readouterr()
         assert main(["train", "--resume", str(run), "--steps", "2048", "--no-progress", *conflicting]) == 2

@@ -6,10 +6,10 @@ as ``slim train`` runs them: each iteration's update beside the next one's colle
 (``TrainConfig.overlap_update``), or with ``--sequential`` one after the other. Env-only rounds:
 the same world and batch size stepped by the same learner's ``act`` (the policy's inference),
 nothing stored or learnt. Rounds alternate, medians
-are reported, and ``ratio`` = train / env-only. Overlapped training keeps the world on
-``--threads`` threads (default 1) and puts the update on another core, so its env-only baseline
-is also timed on every core (``ratio_all_cores``: training against the fastest stepping this
-machine does).
+are reported, and ``ratio`` = train / env-only. The world steps on ``--world-threads`` MuJoCo
+threads (default every core, as ``slim train``) and torch runs on ``--threads`` (default 1
+overlapped, every core sequentially). A world on fewer threads than cores is also timed stepping
+on every core (``ratio_all_cores``: training against the fastest stepping this machine does).
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ def register(bench: argparse._SubParsersAction) -> None:
     add_common(parser)
     parser.add_argument("--config", default="slim", help="named configuration (default slim)")
     parser.add_argument("--rounds", type=int, default=5, help="timed rounds of each kind (default 5)")
-    parser.add_argument("--threads", type=int, default=0, help="torch and MuJoCo threads (default 1; with --sequential: all cores)")
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (default 1; with --sequential: every core)")
+    parser.add_argument("--world-threads", type=int, default=0, help="MuJoCo threads stepping the world (default every core)")
     parser.add_argument("--sequential", action="store_true", help="collect, then update (overlap_update=false)")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE", help="override a TrainConfig field, as slim train --set")
     parser.set_defaults(run=_run_command)
@@ -38,14 +39,14 @@ def register(bench: argparse._SubParsersAction) -> None:
 
 def _run_command(args: argparse.Namespace) -> int:
     try:
-        result = run(args.config, args.rounds, args.threads, not args.sequential, args.overrides)
+        result = run(args.config, args.rounds, args.threads, not args.sequential, args.overrides, args.world_threads)
     except ValueError as error:  # bad --config, --set, --rounds: one line, no traceback
         print(f"slim bench train: {error}", file=sys.stderr)
         return 2
     return report(result, args.json)
 
 
-def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: bool = True, overrides: list[str] = ()) -> dict:
+def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: bool = True, overrides: list[str] = (), world_threads: int = 0) -> dict:
     import tempfile
 
     import torch  # here, not at the top: `slim --help` must not pay for torch
@@ -56,18 +57,21 @@ def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: b
 
     if rounds < 1:
         raise ValueError("--rounds must be >= 1")
+    if threads < 0 or world_threads < 0:
+        raise ValueError("--threads and --world-threads must be >= 0 (0: the default)")
     cores = os.cpu_count() or 1
     threads = threads or (1 if overlap else cores)
+    world_threads = world_threads or cores
     fields = parse_overrides(list(overrides))
     if "overlap_update" in fields:
         raise ValueError("the mode is chosen by --sequential, not --set overlap_update")
     config = get_config(config_name, **fields, overlap_update=overlap)
     batch = config.n_envs * config.rollout_steps
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(config, tmp, seed=0, threads=threads)
+        trainer = Trainer(config, tmp, seed=0, threads=threads, world_threads=world_threads)
         algorithm = trainer.algorithm
         worlds = {"env_only": trainer.world}
-        if overlap and threads < cores:
+        if world_threads < cores:
             worlds["env_only_all_cores"] = PandaWorld(trainer.world.config, n_envs=config.n_envs, seed=0, n_threads=cores)
         z = torch.from_numpy(trainer.collector.schedule.skills).float()
 
@@ -111,6 +115,7 @@ def run(config_name: str = "slim", rounds: int = 5, threads: int = 0, overlap: b
         "rollout_steps": config.rollout_steps,
         "batch": batch,
         "threads": threads,
+        "world_threads": world_threads,
         "rounds": rounds,
         "train_env_steps_per_s": train_rate,
         **rates,

@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from slim_core.commands.learning import add_thread_options
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     train = subparsers.add_parser("train-hrl", help="train a high-level policy that picks skills to match a goal (or PPO from scratch)")
@@ -20,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--out", type=Path, default=None, help="run folder (default runs/hrl_TASK-seedS or runs/ppo_TASK-seedS)")
     train.add_argument("--resume", type=Path, default=None, metavar="DIR", help="continue the run in DIR")
     train.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE", help="override any TrainConfig field (repeatable)")
-    train.add_argument("--threads", type=int, default=1)
+    add_thread_options(train)
     train.add_argument("--checkpoint-every", type=int, default=20, help="iterations between checkpoints (default 20)")
     train.add_argument("--no-progress", action="store_true")
     train.set_defaults(run=run_train_hrl)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -29,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--init-from", type=Path, default=None, metavar="POLICY",
         help="start a new run from this policy file or run: its actor, observation normalizer and phi (critics start fresh)",
     )
-    train.add_argument("--threads", type=int, default=1, help="torch and MuJoCo threads (default 1: see the README's Learning/Speed)")
+    add_thread_options(train)
     train.add_argument("--n-envs", type=int, default=None, help="override the config's parallel worlds")
     train.add_argument("--checkpoint-every", type=int, default=50, help="iterations between checkpoints (default 50)")
     train.add_argument("--no-progress", action="store_true", help="no progress bar (for logs)")
@@ -80,6 +81,12 @@ def run_train(args: argparse.Namespace) -> int:
     return train_command("slim train", args, given, configure, SkillCollector)
 
 
+def add_thread_options(parser: argparse.ArgumentParser) -> None:
+    """``--threads`` and ``--world-threads`` of ``slim train`` and ``slim train-hrl``."""
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1: see the README's Learning/Speed)")
+    parser.add_argument("--world-threads", type=int, default=0, help="MuJoCo threads stepping the worlds (default 0: every core)")
+
+
 def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[str], configure, collector: type) -> int:
     """The shared body of ``slim train`` and ``slim train-hrl``: budget and --set parsing, a new run
     (``configure(overrides) -> (config, name)``) or ``--resume`` (which refuses ``resume_conflicts``,
@@ -94,9 +101,10 @@ def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[st
     except ValueError as error:
         print(f"{prog}: {error}", file=sys.stderr)
         return 2
-    if args.threads < 1:
-        print(f"{prog}: --threads must be >= 1", file=sys.stderr)
+    if args.threads < 1 or args.world_threads < 0:
+        print(f"{prog}: --threads must be >= 1 and --world-threads >= 0", file=sys.stderr)
         return 2
+    threads = {"threads": args.threads, "world_threads": args.world_threads or os.cpu_count() or 1}
     if args.resume is not None:
         given = resume_conflicts + [flag for flag, value in (("--seed", args.seed), ("--out", args.out)) if value is not None]
         given += ["--set"] if overrides else []
@@ -106,7 +114,7 @@ def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[st
         if not (args.resume / "checkpoint.pt").is_file():
             print(f"{prog}: no checkpoint.pt in {args.resume}", file=sys.stderr)
             return 2
-        trainer = Trainer.resume(args.resume, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=collector)
+        trainer = Trainer.resume(args.resume, checkpoint_every=args.checkpoint_every, collector=collector, **threads)
     else:
         seed = args.seed or 0
         try:
@@ -115,7 +123,7 @@ def train_command(prog: str, args: argparse.Namespace, resume_conflicts: list[st
             if (out / "checkpoint.pt").exists():
                 print(f"{prog}: {out} already holds a run; use --resume {out} or another --out", file=sys.stderr)
                 return 2
-            trainer = Trainer(config, out, seed=seed, threads=args.threads, checkpoint_every=args.checkpoint_every, collector=collector)
+            trainer = Trainer(config, out, seed=seed, checkpoint_every=args.checkpoint_every, collector=collector, **threads)
             if config.init_from:
                 trainer.warm_start(SkillPolicy.load(config.init_from))
         except (ValueError, TypeError, OSError) as error:

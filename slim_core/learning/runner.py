@@ -1,12 +1,15 @@
 """The training loop: collect, update, log, checkpoint; with a progress bar and resume.
 
-Threads: the world steps its envs on MuJoCo's C thread pool (``threads`` threads, GIL released)
-and torch runs the networks. Sequentially (``overlap_update=False``) the two alternate: acting on 64
+Threads: the world steps its envs on MuJoCo's C thread pool (``world_threads`` threads, GIL
+released; ``threads`` unless given) and torch runs the networks on ``threads`` threads. Acting on 64
 observations runs on ONE torch thread (measured on 2 cores, a second torch thread competing with
-MuJoCo's pool made one 64 x 256 x 256 forward pass 30x slower: 26 ms vs 0.8 ms), the update on
-``threads``. With ``TrainConfig.overlap_update`` (the default) the update of rollout k runs on a second Python
-thread while rollout k+1 is collected by a frozen copy of the policy before that update; every
-torch op then runs on ``threads`` threads, so each side keeps one core at ``threads=1``.
+MuJoCo's pool made one 64 x 256 x 256 forward pass 30x slower: 26 ms vs 0.8 ms). Sequentially
+(``overlap_update=False``) collection and update alternate. With ``TrainConfig.overlap_update`` (the
+default) the update of rollout k runs on a second Python thread while rollout k+1 is collected by a
+frozen copy of the policy before that update. MuJoCo's pool shares the cores with the update thread
+well, where a second torch thread does not (measured on 2 cores: the world on both and the update
+on one torch thread trained 6-18 % faster than one core each, idle or beside one or two busy
+processes; README, Learning *Speed*).
 
 Resume: a checkpoint holds the learner (networks, normalizers, optimizers), the skill schedule,
 counters and every random state. The MuJoCo states of the envs are not stored: a resumed run
@@ -157,6 +160,7 @@ class Trainer:
         world_config: WorldConfig | None = None,
         checkpoint_every: int = 50,
         collector: type = SkillCollector,
+        world_threads: int | None = None,
     ) -> None:
         torch.manual_seed(seed)
         self.threads = threads
@@ -166,7 +170,7 @@ class Trainer:
         self.checkpoint_every = checkpoint_every
         self.algorithm = MultiCriticPPO(config)
         self.rng = np.random.default_rng(seed)
-        self.collector = collector(config, seed, threads, world_config, self.rng)
+        self.collector = collector(config, seed, world_threads or threads, world_config, self.rng)
         self.rollout = Rollout.empty(config.rollout_steps, config.n_envs, config.condition_dim)
         # overlap_update: a second buffer, and the rollout collected but not yet learnt from with its
         # collection scalars (lost at the session's end: a resume restarts the episodes anyway).
@@ -329,9 +333,10 @@ class Trainer:
 
     @classmethod
     def resume(
-        cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig | None = None, checkpoint_every: int = 50, collector: type = SkillCollector
+        cls, run_dir: str | Path, threads: int = 2, world_config: WorldConfig | None = None, checkpoint_every: int = 50,
+        collector: type = SkillCollector, world_threads: int | None = None,
     ) -> "Trainer":
         state = load_checkpoint(Path(run_dir) / "checkpoint.pt")
-        trainer = cls(TrainConfig.from_json(state["config"]), run_dir, int(state["seed"]), threads, world_config, checkpoint_every, collector)
+        trainer = cls(TrainConfig.from_json(state["config"]), run_dir, int(state["seed"]), threads, world_config, checkpoint_every, collector, world_threads)
         trainer.load_state_dict(state)
         return trainer
