@@ -190,8 +190,12 @@ class SafetyMonitorNode(Node):
         """The last command went out within the simulator's answer window: the next observation is the state
         it leads to. A late one is applied a step late, to another state: judging ahead from it wasted 30-40 ms,
         the next observation waited for that, its command was late in turn, and the graph stayed a step behind
-        (traced: 19.4 Hz at 20 Hz with every decision judged on arrival for as long as it lasted)."""
-        return (self.now_ns() - self.last_sent[0]) * 1e-9 < ANSWER_WINDOW * self.control_period_s
+        (traced: 19.4 Hz at 20 Hz with every decision judged on arrival for as long as it lasted).
+
+        In lockstep every command is in time: the simulator waits for it. Its clock, though, may already
+        show the next step when a new skill comes in, and judged by it the skill's forecast was dropped
+        now and then (one CI run: 19 of 32 commands judged ahead in the lockstep follow test)."""
+        return self.lockstep or (self.now_ns() - self.last_sent[0]) * 1e-9 < ANSWER_WINDOW * self.control_period_s
 
     def judge_next(self, sent) -> None:
         """Judge the command skill_executor will send once ``sent`` has been played (``SafetyMonitor.judge_ahead``),
