@@ -248,10 +248,11 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
-        # The executor lets go of the nodes' entities before they are destroyed. The other order
-        # hangs the EventsExecutor (rclpy 7.1.5) now and then: its shutdown unregisters each event
-        # handler's callback, which then destroys the handler inside the callback registry's lock
-        # while a DDS listener thread waits on that lock (1 in 4 `slim ros run` stops).
+        # The executor lets go of the nodes' entities before they are destroyed. The other order hung
+        # the EventsExecutor (rclpy 7.1.5) in about one `slim ros run` stop of six, stuck in an event
+        # handler's __exit__ under executor.shutdown(): the handler, already marked for destruction,
+        # was destroyed while the executor unregistered its callback (the lock it then waits on is
+        # not seen from Python). 0 hangs in 42 stops in this order.
         if executor is not None:
             executor.shutdown()
         for node in nodes:
