@@ -475,8 +475,11 @@ def test_a_command_judged_ahead_as_unsafe_is_clamped_or_held_as_on_arrival():
     hold = hold_action(False)
     diagonal = np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])  # 1.04 m/s asked of the tool: clamped
     ahead.observe(world.observe()[0], world.gripper_state()[0])
+    predict, predictions = ahead._next_state.predict, []
+    ahead._next_state.predict = lambda *args: predictions.append(args) or predict(*args)
     assert not ahead.judge_ahead(hold, lambda obs: None)  # no skill running: nothing to judge
-    assert ahead.judge_ahead(hold, lambda obs: diagonal)
+    assert ahead.judge_ahead(hold, lambda obs: diagonal)  # a skill came in: judged again, from the same prediction
+    assert len(predictions) == 1
     world.step(hold[None])
     obs, gripper = world.observe()[0], world.gripper_state()[0]
     ahead.observe(obs, gripper)

@@ -430,6 +430,8 @@ class SafetyMonitor:
         self._self_collision = SelfCollisionChecker(self._requested.world.model)
         self._observed: _Observed | None = None
         self._ahead: _Ahead | None = None
+        # The last prediction: the observed state and command it was made from, and what ``_predicted`` returned.
+        self._last_prediction: tuple[_Observed, np.ndarray, tuple[Prediction, _Observed] | None] | None = None
 
     @classmethod
     def for_world(cls, world_config: WorldConfig, clamp_levels: int = 11, twin_threads: int = 0) -> "SafetyMonitor":
@@ -524,19 +526,30 @@ class SafetyMonitor:
 
         Needs the robot's gripper state (without it the fingers are not one state to predict from)."""
         self._ahead = None
-        observed = self._observed
-        state = None if observed is None else self._next_state.predict(observed.obs, observed.gripper, sent)
-        if state is None:
+        predicted = None if self._observed is None else self._predicted(self._observed, sent)
+        if predicted is None:
             return False
+        state, judged = predicted
         command = next_command(state.obs)
         if command is None:
             return False
         command = np.asarray(command, dtype=np.float64)
         if command.shape != (ACTION_DIM,) or not np.all(np.isfinite(command)):
             return False
-        predicted = self._state(state.obs, state.gripper)
-        self._ahead = _Ahead(state, command, self._decide(predicted, command, bool(command[GRIPPER] > 0)), predicted)
+        self._ahead = _Ahead(state, command, self._decide(judged, command, bool(command[GRIPPER] > 0)), judged)
         return True
+
+    def _predicted(self, observed: _Observed, sent: np.ndarray) -> tuple[Prediction, _Observed] | None:
+        """The state ``sent`` leads to from ``observed``, and that state as commands are judged against it (its
+        indicator and depths). Judged ahead again from the same state and command (a new skill came in after
+        the command went out), the first prediction stands: that period's second judgement costs the decision
+        alone (README, ROS *Speed*: two judgements in one period)."""
+        last = self._last_prediction
+        if last is None or last[0] is not observed or not np.array_equal(last[1], sent):
+            state = self._next_state.predict(observed.obs, observed.gripper, sent)
+            last = (observed, np.array(sent, dtype=np.float64), None if state is None else (state, self._state(state.obs, state.gripper)))
+            self._last_prediction = last
+        return last[2]
 
     def _decide(self, observed: _Observed, action: np.ndarray, close: bool) -> Decision:
         unsafe, fired = self._judge(observed, action[None])
