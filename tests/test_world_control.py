@@ -128,6 +128,46 @@ def test_osc_decouples_the_task_and_keeps_posture_in_the_null_space():
     assert np.allclose(task_acc(tau), error * [100, 100, 100, 50, 50, 50])
 
 
+def test_osc_torques_equal_the_textbook_formula_with_the_projector_formed():
+    """The controller computes J^T F - J^T Jbar^T tau_p with one solve (osc.py); here every matrix of
+    the module docstring's formula is formed explicitly, world by world."""
+    from slim_core.world.osc import OscGains, osc_torques
+
+    rng = np.random.default_rng(1)
+    n = 5
+    a = rng.normal(size=(n, 7, 7))
+    mass = a @ a.transpose(0, 2, 1) + 7 * np.eye(7)
+    jac, q, qdot = rng.normal(size=(n, 6, 7)), rng.normal(size=(n, 7)), rng.normal(size=(n, 7))
+    error, twist_ref, posture, damping = rng.normal(size=(n, 6)), rng.normal(size=(n, 6)), rng.normal(size=7), rng.uniform(0, 1, 7)
+    gains = OscGains(position=120.0, orientation=60.0, posture=8.0, singularity_damping=1e-3)
+    kp = np.array([120.0] * 3 + [60.0] * 3)
+    kd = 2 * np.sqrt(kp)
+    tau = osc_torques(jac, mass, q, qdot, error, twist_ref, posture, damping, gains)
+    for i in range(n):
+        j, m = jac[i], mass[i]
+        m_inv = np.linalg.inv(m)
+        lam = np.linalg.inv(j @ m_inv @ j.T + 1e-3 * np.eye(6))
+        force = lam @ (kp * error[i] + kd * (twist_ref[i] - j @ qdot[i]))
+        jbar = m_inv @ j.T @ lam
+        tau_posture = m @ (8.0 * (posture - q[i]) - 2 * np.sqrt(8.0) * qdot[i])
+        expected = j.T @ force + (np.eye(7) - j.T @ jbar.T) @ tau_posture + damping * qdot[i]
+        np.testing.assert_allclose(tau[i], expected, rtol=1e-9, atol=1e-9)
+
+
+def test_orientation_error_is_half_the_summed_cross_products_of_the_frames_axes():
+    from slim_core.world.osc import orientation_error
+    from slim_core.world.rotations import random_rotations
+
+    rng = np.random.default_rng(2)
+    goal, current = (quat_to_mat(random_rotations(rng, 6)) for _ in range(2))
+    expected = 0.5 * sum(np.cross(current[:, :, i], goal[:, :, i]) for i in range(3))
+    np.testing.assert_allclose(orientation_error(goal, current), expected, atol=1e-14)
+    # Small rotations: sin(angle) * axis, the rotation vector taking current to goal.
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    turn = quat_to_mat(np.concatenate([[np.cos(0.01)], np.sin(0.01) * axis])[None])  # 0.02 rad about axis
+    np.testing.assert_allclose(orientation_error(turn @ current[:1], current[:1])[0], np.sin(0.02) * axis, atol=1e-12)
+
+
 def test_held_starts_put_the_cube_between_closed_fingers_and_a_rise_lifts_it():
     world = PandaWorld(WorldConfig(held_start_prob=1.0), n_envs=8, seed=5, n_threads=1)
     obs = world.observe()

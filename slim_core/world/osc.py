@@ -52,6 +52,16 @@ class OscGains:
         return 2.0 * np.sqrt(self.task_stiffness)
 
     @cached_property
+    def task_damping_column(self) -> np.ndarray:
+        """(6, 1) Kd, to scale a stack of column vectors."""
+        return self.task_damping[:, None]
+
+    @cached_property
+    def posture_damping(self) -> float:
+        """Kd of the posture term, critical: 2 sqrt(Kp_n)."""
+        return 2.0 * float(np.sqrt(self.posture))
+
+    @cached_property
     def singularity_regularizer(self) -> np.ndarray:
         """(6, 6) added to J M^-1 J^T before inversion."""
         return self.singularity_damping * np.eye(6)
@@ -61,9 +71,16 @@ def orientation_error(goal: np.ndarray, current: np.ndarray) -> np.ndarray:
     """(N, 3) world-frame rotation error taking ``current`` (N,3,3) toward ``goal``.
 
     0.5 * sum_i current_i x goal_i over the frames' axes: equals sin(angle) * axis, the
-    usual small-angle pose error, exact in direction for any angle below pi.
+    usual small-angle pose error, exact in direction for any angle below pi. Computed as half
+    the axial vector of G C^T - C G^T (sum_i g_i c_i^T - c_i g_i^T, and b a^T - a b^T is the
+    cross-product matrix of a x b): one product instead of nine cross products.
     """
-    return 0.5 * cross(current.transpose(0, 2, 1), goal.transpose(0, 2, 1)).sum(axis=1)
+    turn = goal @ current.transpose(0, 2, 1)
+    skew = turn - turn.transpose(0, 2, 1)
+    return 0.5 * skew[:, _AXIAL_ROWS, _AXIAL_COLS]
+
+
+_AXIAL_ROWS, _AXIAL_COLS = np.array([2, 0, 1]), np.array([1, 2, 0])  # (w_x, w_y, w_z) of a skew matrix
 
 
 def osc_torques(
@@ -78,26 +95,18 @@ def osc_torques(
     gains: OscGains,
 ) -> np.ndarray:
     """Joint torques (N, 7) from J (N,6,7), M (N,7,7), q, qdot (N,7), pose error and reference twist (N,6),
-    the posture q0 (7,) and the joints' viscous damping D (7,)."""
-    kp, kd = gains.task_stiffness, gains.task_damping
+    the posture q0 (7,) and the joints' viscous damping D (7,).
+
+    Written for few worlds as much as for many: the safety monitor's twin steps one world, where
+    numpy's per-call cost, not the arithmetic, is the time (README, ROS *Speed*). So column vectors
+    and matmul instead of einsum, and the task force and the posture's projection out of the task
+    space share one solve: J^T F - J^T Jbar^T tau_p = J^T Lambda (a - J M^-1 tau_p), with a the task
+    acceleration Kp e + Kd (v_ref - J qdot)."""
     jt = jacobian.transpose(0, 2, 1)
     minv_jt = np.linalg.solve(mass, jt)  # M^-1 J^T, (N, 7, 6)
-    lam = np.linalg.inv(jacobian @ minv_jt + gains.singularity_regularizer)
-    twist = np.einsum("nij,nj->ni", jacobian, qvel)
-    force = np.einsum("nij,nj->ni", lam, kp * pose_error + kd * (reference_twist - twist))
-    posture_acc = gains.posture * (posture - qpos) - 2.0 * np.sqrt(gains.posture) * qvel
-    tau_posture = np.einsum("nij,nj->ni", mass, posture_acc)
-    # (I - J^T Jbar^T) tau_posture without forming the projector: Jbar^T tau = Lambda J M^-1 tau.
-    jbar_t_tau = np.einsum("nij,nj->ni", lam, np.einsum("nji,nj->ni", minv_jt, tau_posture))
-    return np.einsum("nij,nj->ni", jt, force - jbar_t_tau) + tau_posture + damping * qvel
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (np.cross's axis handling costs more than the maths here)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    np.subtract(a1 * b2, a2 * b1, out=out[..., 0])
-    np.subtract(a2 * b0, a0 * b2, out=out[..., 1])
-    np.subtract(a0 * b1, a1 * b0, out=out[..., 2])
-    return out
+    qvel_col = qvel[..., None]
+    posture_acc = gains.posture * (posture - qpos)[..., None] - gains.posture_damping * qvel_col
+    tau_posture = mass @ posture_acc
+    task_acc = (gains.task_stiffness * pose_error + gains.task_damping * reference_twist)[..., None] - gains.task_damping_column * (jacobian @ qvel_col)
+    force = np.linalg.solve(jacobian @ minv_jt + gains.singularity_regularizer, task_acc - minv_jt.transpose(0, 2, 1) @ tau_posture)
+    return (jt @ force + tau_posture)[..., 0] + damping * qvel

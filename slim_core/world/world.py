@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
 from slim_core.world import model as panda
-from slim_core.world.osc import OscGains, cross, osc_torques, orientation_error
+from slim_core.world.osc import OscGains, osc_torques, orientation_error
 from slim_core.world.rotations import quat_to_mat, random_rotations
 
 _STAGE_VEL = mujoco.mjtStage.mjSTAGE_VEL.value
@@ -43,6 +43,29 @@ def _require_real(name: str, value, positive: bool = False) -> None:
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     if (positive and value <= 0) or value < 0:
         raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
+
+
+# Columns of the observation that ``observe`` fills (``slim_core.layout.OBS``).
+_ARM_POS, _OPENING = slice(OBS["joint_pos"].start, OBS["joint_pos"].stop - 1), OBS["joint_pos"].stop - 1
+_ARM_VEL, _OPENING_RATE = slice(OBS["joint_vel"].start, OBS["joint_vel"].stop - 1), OBS["joint_vel"].stop - 1
+_CUBE_POSE = slice(OBS["object_pos"].start, OBS["object_quat"].stop)
+_TOOL_TWIST = slice(OBS["ee_linvel"].start, OBS["ee_angvel"].stop)
+if _CUBE_POSE.stop - _CUBE_POSE.start != 7 or _TOOL_TWIST.stop - _TOOL_TWIST.start != 6:
+    raise RuntimeError("observe gathers the cube's pose and the tool's twist as adjacent fields of the layout")
+
+
+@dataclass(frozen=True)
+class _CubeIndices:
+    """Where each world's active cube lives in MuJoCo's arrays: (N, 7) qpos, (N, 3) linear and angular qvel columns, (N,) body."""
+
+    qpos: np.ndarray
+    linvel: np.ndarray
+    angvel: np.ndarray
+    body: np.ndarray
+
+
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]], _LEVI_CIVITA[[0, 2, 1], [2, 1, 0], [1, 0, 2]] = 1.0, -1.0
 
 
 NO_TIME_LIMIT = 10**9
@@ -183,6 +206,7 @@ class PandaWorld:
         self._seed(seed)
         self._episode_step = np.zeros(n_envs, dtype=np.int64)
         self._active = np.zeros(n_envs, dtype=np.int64)
+        self._active_gather = self._gather_active()
         self._gripper_target = np.full(n_envs, panda.FINGER_STROKE)
         self.reset()
 
@@ -337,13 +361,16 @@ class PandaWorld:
         rotation_per_update = Rotation.from_rotvec(delta[:, 3:] / updates).as_matrix()
         goal_rot = rot
         self._gripper_target = np.where(actions[:, ACTION["gripper"]][:, 0] > 0.0, 0.0, panda.FINGER_STROKE)
+        # The finger servos' set point runs toward the target at the finger speed, one stretch per update:
+        # after k updates it is k stretches along, or there.
+        fingers = self._ctrl[:, self._finger_actuators]
+        to_target = self._gripper_target[:, None] - fingers
         finger_step = panda.FINGER_SPEED * cfg.osc_substeps * cfg.physics_dt
         for k in range(updates):
             self._apply_osc(pos + delta[:, :3] * (k / updates), goal_rot, reference_twist)
             goal_rot = rotation_per_update @ goal_rot
-            fingers = self._ctrl[:, self._finger_actuators]
-            fingers += np.clip(self._gripper_target[:, None] - fingers, -finger_step, finger_step)
-            self._ctrl[:, self._finger_actuators] = fingers
+            reach = (k + 1) * finger_step
+            self._ctrl[:, self._finger_actuators] = fingers + np.minimum(np.maximum(to_target, -reach), reach)
             self.step_physics(cfg.osc_substeps)
         self._episode_step += 1
 
@@ -373,26 +400,21 @@ class PandaWorld:
         """The (N, 42) observation of the current state (see ``slim_core.layout.OBS``)."""
         obs = np.empty((self.n_envs, OBS_DIM))
         qpos, qvel = self._qpos, self._qvel
-        obs[:, OBS["joint_pos"]][:, :7] = qpos[:, self._arm_qpos]
-        obs[:, OBS["joint_pos"].stop - 1] = qpos[:, self._finger_qpos].sum(axis=1)
-        obs[:, OBS["joint_vel"]][:, :7] = qvel[:, self._arm_dof]
-        obs[:, OBS["joint_vel"].stop - 1] = qvel[:, self._finger_dof].sum(axis=1)
-        rows = np.arange(self.n_envs)
-        cube_q = self._cube_qpos[self._active]
-        cube_v = self._cube_dof[self._active]
-        obs[:, OBS["object_pos"]] = qpos[rows[:, None], cube_q[:, None] + np.arange(3)]
-        obs[:, OBS["object_quat"]] = qpos[rows[:, None], cube_q[:, None] + np.arange(3, 7)]
-        obs[:, OBS["object_linvel"]] = qvel[rows[:, None], cube_v[:, None] + np.arange(3)]
+        obs[:, _ARM_POS] = qpos[:, self._arm_qpos]
+        obs[:, _OPENING] = qpos[:, self._finger_qpos].sum(axis=1)
+        obs[:, _ARM_VEL] = qvel[:, self._arm_dof]
+        obs[:, _OPENING_RATE] = qvel[:, self._finger_dof].sum(axis=1)
+        rows, cube = self._active_gather
+        obs[:, _CUBE_POSE] = qpos[rows, cube.qpos]  # position and quaternion, adjacent in both
+        obs[:, OBS["object_linvel"]] = qvel[rows, cube.linvel]
         # MuJoCo gives a free body's angular velocity in its own frame; rotate it to the world.
-        cube_rot = self._xmat[rows, self._cube_body[self._active]].reshape(-1, 3, 3)
-        obs[:, OBS["object_angvel"]] = np.einsum("nij,nj->ni", cube_rot, qvel[rows[:, None], cube_v[:, None] + np.arange(3, 6)])
-        pos, _ = self._tcp_pose()
+        cube_rot = self._xmat[rows[:, 0], cube.body].reshape(-1, 3, 3)
+        obs[:, OBS["object_angvel"]] = (cube_rot @ qvel[rows, cube.angvel][..., None])[..., 0]
+        pos = self._site_xpos[:, self._tcp]
         obs[:, OBS["ee_pos"]] = pos
         tool_quat = self._xquat[:, self._tcp_body]  # MuJoCo's own, normalised; sign chosen so that w >= 0
         obs[:, OBS["ee_quat"]] = tool_quat * np.where(tool_quat[:, :1] < 0, -1.0, 1.0)
-        twist = np.einsum("nij,nj->ni", self._jacobian(pos), qvel[:, self._arm_dof])
-        obs[:, OBS["ee_linvel"]] = twist[:, :3]
-        obs[:, OBS["ee_angvel"]] = twist[:, 3:]
+        obs[:, _TOOL_TWIST] = (self._jacobian(pos) @ qvel[:, self._arm_dof, None])[..., 0]
         return obs
 
     def object_poses(self) -> np.ndarray:
@@ -417,6 +439,14 @@ class PandaWorld:
         if np.any((index < 0) | (index >= self.config.n_cubes)):
             raise ValueError(f"object index must be in 0..{self.config.n_cubes - 1}, got {index}")
         self._active = index.copy()
+        self._active_gather = self._gather_active()
+
+    def _gather_active(self) -> tuple[np.ndarray, "_CubeIndices"]:
+        """(N, 1) world rows and the active cubes' qpos / qvel columns and bodies, for ``observe``."""
+        qpos, dof = self._cube_qpos[self._active], self._cube_dof[self._active]
+        columns = _CubeIndices(qpos=qpos[:, None] + np.arange(7), linvel=dof[:, None] + np.arange(3),
+                               angvel=dof[:, None] + np.arange(3, 6), body=self._cube_body[self._active])
+        return np.arange(self.n_envs)[:, None], columns
 
     def set_object_poses(self, ids: np.ndarray, poses: np.ndarray) -> None:
         """Place cubes: poses (len(ids), n_cubes, 7), at rest; recomputes the derived state."""
@@ -544,11 +574,15 @@ class PandaWorld:
         """
         axis = self._xaxis[ids][:, self._arm_jnt]
         anchor = self._xanchor[ids][:, self._arm_jnt]
-        linear = cross(axis, point[:, None, :] - anchor)
-        return np.concatenate([linear, axis], axis=2).transpose(0, 2, 1)
+        transposed = np.empty(axis.shape[:2] + (6,))  # J^T, (N, 7, 6): one column of J per joint
+        # w x (point - p) as one contraction with the Levi-Civita symbol: a third of the time of cross()
+        # here, and the same numbers (its other terms are exact zeros).
+        np.einsum("ijk,nmj,nmk->nmi", _LEVI_CIVITA, axis, point[:, None, :] - anchor, out=transposed[..., :3])
+        transposed[..., 3:] = axis
+        return transposed.transpose(0, 2, 1)
 
     def _apply_osc(self, goal_pos: np.ndarray, goal_rot: np.ndarray, reference_twist: np.ndarray) -> None:
-        pos, rot = self._tcp_pose()
+        pos, rot = self._site_xpos[:, self._tcp], self._site_xmat[:, self._tcp].reshape(-1, 3, 3)  # read before stepping on
         error = np.concatenate([goal_pos - pos, orientation_error(goal_rot, rot)], axis=1)
         tau = osc_torques(
             jacobian=self._jacobian(pos),
@@ -561,7 +595,7 @@ class PandaWorld:
             damping=self._arm_damping,
             gains=self.config.gains,
         )
-        self._ctrl[:, self._arm_actuators] = np.clip(tau, -panda.JOINT_TORQUE_MAX, panda.JOINT_TORQUE_MAX)
+        self._ctrl[:, self._arm_actuators] = np.minimum(np.maximum(tau, -panda.JOINT_TORQUE_MAX), panda.JOINT_TORQUE_MAX)
 
 
 def sample_cube_poses(rng: np.random.Generator, n_cubes: int, center: tuple[float, float], size: float) -> np.ndarray:
