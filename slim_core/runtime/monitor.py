@@ -214,9 +214,10 @@ class PostureDrift:
         for step in range(self.STEPS):
             jac, mass = (np.array(m) for m in zip(*(self.linearize(row) for row in q)))  # (K, 6, 7), (K, 7, 7)
             minv_jt = np.linalg.solve(mass, jac.transpose(0, 2, 1))
-            jbar = minv_jt @ np.linalg.inv(jac @ minv_jt + self._damping)
-            offset = panda.READY_POSE - q[:, :7]
-            move = self.STEP * (offset - np.einsum("kij,kj->ki", jbar @ jac, offset))  # STEP N (q_ready - q)
+            offset = (panda.READY_POSE - q[:, :7])[..., None]
+            # Jbar J offset = M^-1 J^T Lambda (J offset): a solve on the task-space vector, no inverse formed.
+            task = np.linalg.solve(jac @ minv_jt + self._damping, jac @ offset)
+            move = self.STEP * (offset - minv_jt @ task)[..., 0]  # STEP N (q_ready - q)
             q[:, :7] += move
             out[:, step:] = q[:, None]
             if np.abs(move).max() < self.CONVERGED_RAD:
