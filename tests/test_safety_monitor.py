@@ -129,13 +129,13 @@ def test_with_the_reported_gripper_state_each_candidate_is_predicted_once_from_t
     obs, gripper = world.observe()[0], world.gripper_state()[0]
     assert np.isclose(gripper[:2].sum(), OBS.get(obs, "joint_pos")[7]) and gripper[4] < gripper[0]
     played = []
-    rollout = BrakingPredictor.rollout
+    rolling_out = BrakingPredictor.rolling_out
 
     def spy(self, obs, actions, finger_setpoint=None, finger_pos=None, finger_vel=None):
         played.append((len(actions), finger_setpoint, finger_pos, finger_vel))
-        return rollout(self, obs, actions, finger_setpoint, finger_pos, finger_vel)
+        return rolling_out(self, obs, actions, finger_setpoint, finger_pos, finger_vel)
 
-    monkeypatch.setattr(BrakingPredictor, "rollout", spy)
+    monkeypatch.setattr(BrakingPredictor, "rolling_out", spy)
     command = np.array([0, 0, -1.0, 0, 0, 0, 1.0])
     monitor.observe(obs)
     monitor.decide(command)
@@ -488,3 +488,49 @@ def test_a_command_judged_ahead_as_unsafe_is_clamped_or_held_as_on_arrival():
     assert decision.judged_ahead and not reference.judged_ahead and decision.kind == CLAMP
     assert (decision.scale, decision.fired) == (reference.scale, reference.fired)
     np.testing.assert_array_equal(decision.action, reference.action)
+
+
+def test_judging_ahead_in_slices_decides_as_at_once_and_a_dropped_one_leaves_nothing_ahead():
+    """The safety_monitor node runs ``judging_ahead`` a slice at a time, serving a new skill in between,
+    and drops the old skill's judgement: dropped, it must leave no decision ahead; run out, the same
+    decision as ``judge_ahead``; the replacement reuses its prediction."""
+    world = PandaWorld(CONFIG, n_envs=1, seed=0)
+    sliced, at_once = SafetyMonitor(CONFIG), SafetyMonitor(CONFIG)
+    gentle, diagonal = np.array([0.1, 0, 0, 0, 0, 0, -1.0]), np.array([1.0, 1.0, 1.0, 0, 0, 0, -1.0])
+    for monitor in (sliced, at_once):
+        monitor.observe(world.observe()[0], world.gripper_state()[0])
+        assert monitor.decide(gentle).kind == FORWARD
+    predict, predictions = sliced._next_state.predict, []
+    sliced._next_state.predict = lambda *args: predictions.append(args) or predict(*args)
+
+    stale = sliced.judging_ahead(gentle, lambda obs: gentle)
+    next(stale)  # the prediction
+    next(stale)  # the command's twin step
+    stale.close()  # a new skill came in
+    slices = sliced.judging_ahead(gentle, lambda obs: diagonal)
+    count = 0
+    for count, _ in enumerate(slices, start=1):
+        pass
+    assert count >= 2 and len(predictions) == 1  # the first judgement's prediction stands
+    assert at_once.judge_ahead(gentle, lambda obs: diagonal)
+    # A forwarded command: the prediction, then one slice per hold (at least min_brake_steps), then the drift.
+    forwarded = SafetyMonitor(CONFIG)
+    forwarded.observe(world.observe()[0], world.gripper_state()[0])
+    assert sum(1 for _ in forwarded.judging_ahead(gentle, lambda obs: gentle)) >= 2 + MonitorConfig().min_brake_steps
+
+    world.step(gentle[None])
+    obs, gripper = world.observe()[0], world.gripper_state()[0]
+    for monitor in (sliced, at_once):
+        monitor.observe(obs, gripper)
+    decision, reference = sliced.decide(diagonal), at_once.decide(diagonal)
+    assert decision.judged_ahead and reference.judged_ahead and decision.kind == CLAMP
+    assert (decision.scale, decision.fired) == (reference.scale, reference.fired)
+    np.testing.assert_array_equal(decision.action, reference.action)
+
+    # Dropped and not replaced: the command is judged when it arrives.
+    dropped = sliced.judging_ahead(decision.action, lambda obs: gentle)
+    next(dropped)
+    dropped.close()
+    world.step(decision.action[None])
+    sliced.observe(world.observe()[0], world.gripper_state()[0])
+    assert not sliced.decide(gentle).judged_ahead

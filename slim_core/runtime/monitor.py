@@ -39,8 +39,9 @@ same fraction, or the same hold); anything else (a new skill, a reset) is judged
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field, replace
+from typing import TypeVar
 
 import mujoco
 import numpy as np
@@ -78,6 +79,21 @@ AHEAD_COMMAND_TOLERANCE = 1e-6
 # A reported gripper state whose fingers sum this far (m, m/s) from the observed opening and its rate
 # belongs to another state: refused like a tool pose off the joints' kinematics.
 _GRIPPER_STATE_TOLERANCE = 1e-9
+
+T = TypeVar("T")
+Slices = Generator[None, None, T]
+"""Work done in slices: each ``yield`` is a point where the caller may serve other work before the
+next slice (the safety_monitor node, a new skill), or drop the rest (``close()``); the result is the
+generator's return value."""
+
+
+def complete(slices: Slices[T]) -> T:
+    """Run work in slices (``Slices``) to its end; its result."""
+    while True:
+        try:
+            next(slices)
+        except StopIteration as done:
+            return done.value
 
 
 def hold_action(close_gripper: bool) -> np.ndarray:
@@ -252,7 +268,12 @@ class BrakingPredictor:
 
     def rollout(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
                 finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> Trajectories:
-        """obs (42,), actions (K, 7) -> what each trajectory ran into; the finger servos start from
+        """``rolling_out`` to its end."""
+        return complete(self.rolling_out(obs, actions, finger_setpoint, finger_pos, finger_vel))
+
+    def rolling_out(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
+                    finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> Slices[Trajectories]:
+        """In slices of one twin step (and the posture drift): obs (42,), actions (K, 7) -> what each trajectory ran into; the finger servos start from
         ``finger_setpoint`` (K,) (m per finger), or hold the fingers where they are; the fingers
         start at ``finger_pos`` (K, 2) (m), or each at half the observed opening, moving at
         ``finger_vel`` (K, 2) (m/s), or as ``PandaWorld.set_observed_state`` splits the opening rate.
@@ -268,6 +289,8 @@ class BrakingPredictor:
         step_actions = actions
         joint_speed = np.abs(OBS.get(obs, "joint_vel")[:7])[None]
         for step in range(1 + cfg.max_brake_steps):
+            if step:
+                yield
             result = world.step(step_actions)
             finite = np.all(np.isfinite(result.obs), axis=1)
             for name in CONSTRAINTS:
@@ -284,6 +307,7 @@ class BrakingPredictor:
         # Only a trajectory still moving after max_brake_steps holds may count as braked by a joint that
         # is still turning (``_braking``): one braked earlier keeps being judged from its later states.
         moving &= ~turning
+        yield
         self._deepen(depth, self._settled(result.obs), judged)
         # Then the posture term's drift with the tool held: joint limits all along it, robot geoms
         # apart at every CLEARANCE_EVERY-th point (the clearance margin covers the stretch between).
@@ -519,17 +543,24 @@ class SafetyMonitor:
         return self._decide(observed, action, close)
 
     def judge_ahead(self, sent: np.ndarray, next_command: Callable[[np.ndarray], np.ndarray | None]) -> bool:
-        """Off the command path, once the (7,) action ``sent`` has gone to the robot: predict the next
+        """``judging_ahead`` to its end."""
+        return complete(self.judging_ahead(sent, next_command))
+
+    def judging_ahead(self, sent: np.ndarray, next_command: Callable[[np.ndarray], np.ndarray | None]) -> Slices[bool]:
+        """In slices (the prediction, then each twin step: ``Slices``), off the command path, once the (7,) action ``sent`` has gone to the robot: predict the next
         observation (``sent`` played for one control step from the observed state), ask ``next_command``
         (the executor's policy) for the command it will send there, and judge that command now. ``decide``
         then takes that decision at once when the next observation and command arrive as predicted
         (forwarded, clamped by the same fraction, or the same hold); True when one is ready.
 
-        Needs the robot's gripper state (without it the fingers are not one state to predict from)."""
+        Needs the robot's gripper state (without it the fingers are not one state to predict from).
+        Dropped before its end, it leaves no decision ahead: the next command is judged when it arrives
+        (or by the next ``judging_ahead``, which reuses this one's prediction from the same state and command)."""
         self._ahead = None
         predicted = None if self._observed is None else self._predicted(self._observed, sent)
         if predicted is None:
             return False
+        yield
         state, judged = predicted
         command = next_command(state.obs)
         if command is None:
@@ -537,7 +568,8 @@ class SafetyMonitor:
         command = np.asarray(command, dtype=np.float64)
         if command.shape != (ACTION_DIM,) or not np.all(np.isfinite(command)):
             return False
-        self._ahead = _Ahead(state, command, self._decide(judged, command, bool(command[GRIPPER] > 0)), judged)
+        decision = yield from self._deciding(judged, command, bool(command[GRIPPER] > 0))
+        self._ahead = _Ahead(state, command, decision, judged)
         return True
 
     def _predicted(self, observed: _Observed, sent: np.ndarray) -> tuple[Prediction, _Observed] | None:
@@ -553,24 +585,27 @@ class SafetyMonitor:
         return last[2]
 
     def _decide(self, observed: _Observed, action: np.ndarray, close: bool) -> Decision:
-        unsafe, fired = self._judge(observed, action[None])
+        return complete(self._deciding(observed, action, close))
+
+    def _deciding(self, observed: _Observed, action: np.ndarray, close: bool) -> Slices[Decision]:
+        unsafe, fired = yield from self._judging(observed, action[None])
         names = tuple(name for name in (*CONSTRAINTS, "braking") if fired[name][0])
         if not unsafe[0]:
             return Decision(FORWARD, action.copy(), 1.0, observed.current, names)
         if len(self.scales):
             candidates = np.repeat(action[None], len(self.scales), axis=0)
             candidates[:, ARM] *= self.scales[:, None]
-            unsafe, _ = self._judge(observed, candidates)
+            unsafe, _ = yield from self._judging(observed, candidates)
             safe = np.flatnonzero(~unsafe)
             if safe.size:
                 k = int(safe[0])
                 return Decision(CLAMP, candidates[k], float(self.scales[k]), observed.current, names)
-            recovery = self._recovery(observed, close)
+            recovery = yield from self._recovery(observed, close)
             if recovery is not None:
                 return Decision(REPLACE, recovery, 0.0, observed.current, names, "moved away from a joint limit")
         return self._hold(close, observed.current, names)
 
-    def _recovery(self, observed: _Observed, close_gripper: bool) -> np.ndarray | None:
+    def _recovery(self, observed: _Observed, close_gripper: bool) -> Slices[np.ndarray | None]:
         """Near a joint limit a hold can creep on into it: the smallest tool motion on the grid
         that turns the nearest joint away from its limit and whose trajectory is safe, or None."""
         q = OBS.get(observed.obs, "joint_pos")
@@ -586,11 +621,11 @@ class SafetyMonitor:
         arm /= max(np.abs(arm).max(), 1e-12)
         candidates = np.repeat(hold_action(close_gripper)[None], len(self.scales), axis=0)
         candidates[:, ARM] = self.scales[::-1, None] * arm  # smallest first
-        unsafe, _ = self._judge(observed, candidates)
+        unsafe, _ = yield from self._judging(observed, candidates)
         safe = np.flatnonzero(~unsafe)
         return candidates[int(safe[0])] if safe.size else None
 
-    def _judge(self, observed: _Observed, candidates: np.ndarray) -> tuple[np.ndarray, dict]:
+    def _judging(self, observed: _Observed, candidates: np.ndarray) -> Slices[tuple[np.ndarray, dict]]:
         """(K, 7) candidates -> (K,) unsafe, and {constraint or "braking": (K,) bool} what made them so."""
         gripper = observed.gripper
         if gripper is None:
@@ -604,7 +639,8 @@ class SafetyMonitor:
         setpoints = np.concatenate([setpoint for setpoint, _ in variants])
         fingers = np.repeat(np.array([pos for _, pos in variants]), len(candidates), axis=0)
         try:
-            paths = self._predictors[len(rows)].rollout(observed.obs, rows, setpoints, fingers, finger_vel).worst(len(variants))
+            paths = yield from self._predictors[len(rows)].rolling_out(observed.obs, rows, setpoints, fingers, finger_vel)
+            paths = paths.worst(len(variants))
         except (ValueError, FloatingPointError):  # the twin refused the state: nothing is known to be safe
             everything = np.ones(len(candidates), dtype=bool)
             return everything, {name: everything for name in (*CONSTRAINTS, "braking")}

@@ -9,7 +9,9 @@ for it); holds are stamped with the latest observation's stamp.
 
 With ``judge_ahead`` it judges the executor's next command while the robot steps (``SafetyMonitor.judge_ahead``:
 the same policy file as skill_executor, and the skill on /slim/skill): a command that arrives as predicted is
-decided without waiting for its rollouts.
+decided without waiting for its rollouts. That judgement runs a twin step at a time between the node's other
+callbacks (``SafetyMonitor.judging_ahead``): a new skill that comes in meanwhile drops it and starts the new
+skill's at once; an observation or a request that comes in first has it finished before it is served.
 
 With ``lockstep`` (``slim_core.runtime.lockstep``) a request waits for its observation even before
 the first one, a republished observation is taken once, and no watchdog holds are sent: the
@@ -90,6 +92,7 @@ class SafetyMonitorNode(Node):
             except InvalidMessage as error:  # skill_executor refuses it too, and says so
                 self.get_logger().warning(f"initial_skill not used for judging ahead: {error}")
         self.last_sent: tuple[int, object] | None = None  # (stamp of the state judged, the command sent for it)
+        self.judging = None  # the judgement ahead in progress (its remaining slices), or None
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
         self.pub_safety = self.create_publisher(DiagnosticArray, rec.SAFETY, qos(rec.SAFETY))
@@ -99,6 +102,10 @@ class SafetyMonitorNode(Node):
         self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
         if self.forecaster is not None:
             self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, self.failed), qos(rec.SKILL))
+            # Fires as soon as the executor is free while a judgement ahead is in progress (cancelled otherwise):
+            # one slice per call, so what came in meanwhile is served in between.
+            self.judging_timer = self.create_timer(0.0, guarded(self.advance_judging, self.failed))
+            self.judging_timer.cancel()
         if not lockstep:
             self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
         holding = "lockstep: no watchdog" if lockstep else f"hold after {timeout_s:g} s without commands"
@@ -134,6 +141,7 @@ class SafetyMonitorNode(Node):
         stamp = stamp_ns(msg.header.stamp)
         if self.lockstep and stamp == self.observed_ns:
             return  # the simulator republished the state it waits on: judged once
+        self.finish_judging()
         try:
             self.observation_source.admit(stamp, self.now_ns())
             self.monitor.observe(*observation_parts(msg.name, msg.position))
@@ -147,6 +155,7 @@ class SafetyMonitorNode(Node):
             self.judge(*request)
 
     def on_request(self, msg: Joy) -> None:
+        self.finish_judging()
         now = self.now_ns()
         stamp = stamp_ns(msg.header.stamp)
         try:
@@ -198,14 +207,41 @@ class SafetyMonitorNode(Node):
         return self.lockstep or (self.now_ns() - self.last_sent[0]) * 1e-9 < ANSWER_WINDOW * self.control_period_s
 
     def judge_next(self, sent) -> None:
-        """Judge the command skill_executor will send once ``sent`` has been played (``SafetyMonitor.judge_ahead``),
-        if it was sent in time."""
+        """Start judging the command skill_executor will send once ``sent`` has been played
+        (``SafetyMonitor.judging_ahead``), if it was sent in time; one in progress is dropped (a new skill
+        came in: the next command is the new skill's). The first slice, the prediction, runs now."""
+        self.drop_judging()
         if not self.in_time():
             return
+        self.judging = self.monitor.judging_ahead(sent, self.predicted_command)
+        self.judging_timer.reset()
+        self.advance_judging()
+
+    def advance_judging(self) -> None:
+        """One slice of the judgement ahead in progress (the timer's callback)."""
+        if self.judging is None:
+            self.judging_timer.cancel()
+            return
         try:
-            self.monitor.judge_ahead(sent, self.predicted_command)
+            next(self.judging)
+        except StopIteration:
+            self.judging = None
         except (ValueError, FloatingPointError) as error:  # the next command is judged when it arrives
+            self.judging = None
             self.report(m.WARN, f"could not judge the next command ahead: {error}")
+        if self.judging is None:
+            self.judging_timer.cancel()
+
+    def finish_judging(self) -> None:
+        """The judgement ahead in progress, run to its end now: what just came in needs the monitor."""
+        while self.judging is not None:
+            self.advance_judging()
+
+    def drop_judging(self) -> None:
+        if self.judging is not None:
+            self.judging.close()
+            self.judging = None
+            self.judging_timer.cancel()
 
     def predicted_command(self, obs):
         """The command skill_executor will send for ``obs``, as it arrives here (None without a skill)."""
@@ -213,6 +249,8 @@ class SafetyMonitorNode(Node):
         return None if action is None else m.transmitted_action(action)
 
     def close(self) -> None:
+        if self.forecaster is not None:
+            self.drop_judging()
         ahead = {"monitor_judged_ahead_fraction": self.judged_ahead / max(len(self.decide_s), 1)}
         report_timings(self, "monitor_graph_decide", self.decide_s, "monitor_graph_decisions", self.stats_path,
                        "decisions (judge + send)", ahead)
