@@ -125,3 +125,41 @@ def test_the_bag_holds_the_graph_topics(graph):
     assert counts[rec.JOINT_STATES] == counts[rec.OBSERVATION]
     joy = bag.decoded(rec.ARM_COMMAND)[-1][1]
     assert len(joy.axes) == 6 and list(joy.buttons) in ([0], [1])
+
+
+def test_a_draining_node_serves_what_was_sent_just_before_its_stop_and_then_stops_waiting():
+    """``plumbing.run`` drains a stopping recorder (``drain_on_stop_s``): messages already on their way
+    are served, and the drain ends once nothing more comes, not at its limit."""
+    import time
+
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Int64
+
+    from slim_ros.plumbing import DRAIN_QUIET_S, _drain, chosen_executor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = chosen_executor()(context=context)
+    sender, receiver = (rclpy.create_node(name, context=context) for name in ("drain_sender", "drain_receiver"))
+    try:
+        profile = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        got: list[int] = []
+        receiver.create_subscription(Int64, "/drain_test", lambda msg: got.append(msg.data), profile)
+        publisher = sender.create_publisher(Int64, "/drain_test", profile)
+        executor.add_node(receiver)
+        deadline = time.monotonic() + 10.0
+        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert publisher.get_subscription_count() == 1
+        for i in range(30):
+            publisher.publish(Int64(data=i))
+        began = time.monotonic()
+        _drain(executor, 5.0)
+        assert got == list(range(30))
+        assert time.monotonic() - began < 1.0 + DRAIN_QUIET_S  # done when quiet, far inside its 5 s
+    finally:
+        executor.shutdown()
+        for node in (sender, receiver):
+            node.destroy_node()
+        rclpy.shutdown(context=context)

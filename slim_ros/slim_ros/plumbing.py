@@ -198,6 +198,7 @@ def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
 
 # How often a spinning node looks at its stop flag (s): the shutdown's latency, and nothing else.
 STOP_POLL_S = 0.1
+DRAIN_QUIET_S = 0.05  # a stopping node that drains (``drain_on_stop_s``) is done once this long passes with nothing to serve
 
 
 def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:
@@ -238,6 +239,9 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
             executor.add_node(nodes[-1])
         while not stop and rclpy.ok():
             executor.spin_once(timeout_sec=STOP_POLL_S)
+        drain_s = max((getattr(node, "drain_on_stop_s", 0.0) for node in nodes), default=0.0)
+        if stop and drain_s > 0 and rclpy.ok():
+            _drain(executor, drain_s)
     except ExternalShutdownException:
         pass
     except (ValueError, FileNotFoundError) as error:  # bad parameters or files: one line, not a traceback
@@ -259,6 +263,17 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _drain(executor: Executor, seconds: float) -> None:
+    """Serve what is still queued or comes in within DRAIN_QUIET_S of the last, for at most ``seconds``: a
+    recorder stopped together with the graph writes the messages its publishers sent just before."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        began = time.monotonic()
+        executor.spin_once(timeout_sec=DRAIN_QUIET_S)
+        if time.monotonic() - began >= DRAIN_QUIET_S:
+            return
 
 
 def chosen_executor() -> Callable[[], Executor]:

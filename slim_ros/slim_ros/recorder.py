@@ -31,6 +31,10 @@ def message_class(msgtype: str) -> type:
 
 
 class Recorder(Node):
+    # Stopped with the graph (``slim ros follow`` when the plan ends, Ctrl-C), it first writes what is still on
+    # its way (``plumbing.run``): one lockstep bag once held 31 decisions for a 32-step plan.
+    drain_on_stop_s = 0.5
+
     def __init__(self, **node_options) -> None:
         super().__init__("recorder", **node_options)
         declare = parameter_declarer(self)
