@@ -273,10 +273,11 @@ class BrakingPredictor:
 
     def rolling_out(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
                     finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> Slices[Trajectories]:
-        """In slices of one twin step (and the posture drift): obs (42,), actions (K, 7) -> what each trajectory ran into; the finger servos start from
-        ``finger_setpoint`` (K,) (m per finger), or hold the fingers where they are; the fingers
-        start at ``finger_pos`` (K, 2) (m), or each at half the observed opening, moving at
-        ``finger_vel`` (K, 2) (m/s), or as ``PandaWorld.set_observed_state`` splits the opening rate.
+        """In slices of one twin step (and the posture drift): obs (42,), actions (K, 7) -> what each
+        trajectory ran into; the finger servos start from ``finger_setpoint`` (K,) (m per finger), or
+        hold the fingers where they are; the fingers start at ``finger_pos`` (K, 2) (m), or each at
+        half the observed opening, moving at ``finger_vel`` (K, 2) (m/s), or as
+        ``PandaWorld.set_observed_state`` splits the opening rate.
 
         A trajectory that fires a speed limit or goes non-finite is unsafe whatever else it does:
         it is not looked at further, and the rollout ends early once every one is."""
@@ -547,11 +548,12 @@ class SafetyMonitor:
         return complete(self.judging_ahead(sent, next_command))
 
     def judging_ahead(self, sent: np.ndarray, next_command: Callable[[np.ndarray], np.ndarray | None]) -> Slices[bool]:
-        """In slices (the prediction, then each twin step: ``Slices``), off the command path, once the (7,) action ``sent`` has gone to the robot: predict the next
-        observation (``sent`` played for one control step from the observed state), ask ``next_command``
-        (the executor's policy) for the command it will send there, and judge that command now. ``decide``
-        then takes that decision at once when the next observation and command arrive as predicted
-        (forwarded, clamped by the same fraction, or the same hold); True when one is ready.
+        """In slices (the prediction, then each twin step: ``Slices``), off the command path, once the
+        (7,) action ``sent`` has gone to the robot: predict the next observation (``sent`` played for
+        one control step from the observed state), ask ``next_command`` (the executor's policy) for the
+        command it will send there, and judge that command now. ``decide`` then takes that decision at
+        once when the next observation and command arrive as predicted (forwarded, clamped by the same
+        fraction, or the same hold); True when one is ready.
 
         Needs the robot's gripper state (without it the fingers are not one state to predict from).
         Dropped before its end, it leaves no decision ahead: the next command is judged when it arrives
