@@ -157,3 +157,20 @@ def test_the_bag_alone_gives_the_planners_own_numbers(graph):
     assert result["trajectory/max_distance"] == float(online["max_distance_so_far"])  # exactly: the same floats
     assert result["trajectory/overall_success"] == float(online["state"] == "reached")
     assert 0.0 <= result["trajectory/safety_rate"] <= 1.0
+
+
+def test_in_a_plan_a_point_reached_while_a_skill_runs_hands_over_without_stopping_the_skill(graph):
+    """While a plan runs the planner alone judges its points: the next point's skill follows a reached one
+    with no empty z between (the controller's own stop there held the arm a step or more, in real time)."""
+    plan = int(planner(graph)["plan"]) + 1
+    start = cube(graph)
+    far = start + [0.0, 0.15, 0.0]  # out of reach in 10 steps: a skill runs, then the point times out
+    graph.pub[rec.WAYPOINTS].publish(path_msg([far, start, far]))  # the middle point: where the cube is
+    graph.spin_until(lambda: planner(graph)["plan"] == str(plan), 5, f"plan {plan}")
+    graph.spin_until(lambda: graph.nodes["hrl_controller"].loop.skill is not None, 5, "a skill for the first point")
+    graph.skills.clear()
+    graph.spin_until(lambda: planner(graph)["state"] in ("reached", "failed"), 10, f"plan {plan} to end")
+    graph.spin_until(lambda: graph.skills and len(graph.skills[-1].data) == 0, 5, "the empty z at the plan's end")
+    assert int(planner(graph)["points_reached"]) >= 1  # the middle point
+    lengths = [len(s.data) for s in graph.skills]
+    assert 0 not in lengths[: max(i for i, n in enumerate(lengths) if n) + 1], lengths

@@ -5,7 +5,11 @@ Runs ``slim_core.runtime.controller_loop`` over a skill selector (parameter ``co
 ``hrl_policy_path``). Subscribes to the observation, /slim/goal (geometry_msgs/PoseStamped,
 frame world), /slim/waypoints (an empty Path cancels) and the planner's status (a plan that
 ended stops the skill). Publishes its state on /slim/controller_status every observation and
-an empty z when it stops (the executor then sends nothing and the arm holds).
+an empty z when it stops (the executor then sends nothing and the arm holds). A goal reached
+stops the skill, except in a plan (from the planner's /slim/plan, published before its first goal,
+to the end of the plan on its status): there the planner alone judges its points and hands over the
+next goal, as in lockstep and in ``slim eval trajectories`` (a stop at each point held the arm a step
+or more until the next goal came: 15 steps without a command in one 15 s bench window).
 
 With ``lockstep`` it answers each observation only once the planner's verdict on it (its status,
 stamped with the state it judged) and every goal that verdict counts are in, and stamps its own
@@ -88,6 +92,7 @@ class HrlControllerNode(Node):
         self.create_subscription(PoseStamped, rec.GOAL, self.on_goal, qos(rec.GOAL))
         self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
         self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
+        self.create_subscription(PathMsg, rec.PLAN, self.on_plan, qos(rec.PLAN))
         self.description = f"{controller}, task {task}, K = {steps}" + (", lockstep" if lockstep else "") + (f" ({self.unavailable})" if self.unavailable else "")
         # "ready" once the executor hears /slim/skill: a skill published before that would be lost.
         ready_when_matched(self, [self.pub_skill], f"hrl_controller ready: {self.description}")
@@ -133,9 +138,15 @@ class HrlControllerNode(Node):
         else:
             self.follow_planner(values.get("state"))
 
+    def on_plan(self, msg: PathMsg) -> None:
+        if self.loop is not None and self.turns is None:  # in lockstep it never stops at a goal
+            self.loop.stop_at_goal = False  # a plan starts: its planner judges the points
+
     def follow_planner(self, state: str | None) -> None:
         previous, self.planner_state = self.planner_state, state
         if previous == ACTIVE and state != ACTIVE:
+            if self.turns is None and self.loop is not None:
+                self.loop.stop_at_goal = True
             self.cancel()  # the plan ended (reached, failed, cancelled): nothing left to pursue
 
     def on_observation(self, msg: JointState) -> None:
