@@ -595,6 +595,7 @@ class PandaWorld:
             damping=self._arm_damping,
             gains=self.config.gains,
         )
+        # Two ufuncs rather than np.clip, whose Python wrapper costs more than the clipping for one world.
         self._ctrl[:, self._arm_actuators] = np.minimum(np.maximum(tau, -panda.JOINT_TORQUE_MAX), panda.JOINT_TORQUE_MAX)
 
 
