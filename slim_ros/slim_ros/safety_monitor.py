@@ -249,8 +249,7 @@ class SafetyMonitorNode(Node):
         return None if action is None else m.transmitted_action(action)
 
     def close(self) -> None:
-        if self.forecaster is not None:
-            self.drop_judging()
+        self.drop_judging()
         ahead = {"monitor_judged_ahead_fraction": self.judged_ahead / max(len(self.decide_s), 1)}
         report_timings(self, "monitor_graph_decide", self.decide_s, "monitor_graph_decisions", self.stats_path,
                        "decisions (judge + send)", ahead)
