@@ -40,8 +40,11 @@ def graph():
 
 def expect_rejection(graph, node: str, *parts: str) -> None:
     """Wait until ``node`` reports, on /diagnostics, a message that contains every one of ``parts``."""
-    graph.spin_until(lambda: any(all(p in m for p in parts) for m in graph.probe.statuses(node)), 5,
-                     f"{node} to report {parts}")
+    try:
+        graph.spin_until(lambda: any(all(p in m for p in parts) for m in graph.probe.statuses(node)), 5,
+                         f"{node} to report {parts}")
+    except AssertionError as error:  # say what it reported instead: a timing failure then names itself
+        raise AssertionError(f"{error}; its last reports: {graph.probe.statuses(node)[-5:]}") from None
 
 
 BAD_COMMANDS = [
