@@ -27,9 +27,11 @@ from slim_core.learning.sweep import (
 TINY = ["--seeds", "0", "--steps", "512", "--set", "n_envs=8", "--eval-seeds", "100,101", "--eval-skills", "8", "--eval-steps", "20"]
 
 
-def record(variant: str, seed: int, coverage: list[float], safety: list[float], env_steps: int = 512) -> dict:
+def record(variant: str, seed: int, coverage: list[float], safety: list[float], env_steps: int = 512,
+           lift: list[float] | None = None, grasp: list[float] | None = None) -> dict:
     """A trial's evaluation record as run_trial writes it, with only the fields the report reads."""
-    evaluation = {"coverage": coverage, "coverage_mean": sum(coverage) / len(coverage), "safety_ratio": safety}
+    evaluation = {"coverage": coverage, "coverage_mean": sum(coverage) / len(coverage), "safety_ratio": safety,
+                  "lift_fraction": lift or [0.0] * len(coverage), "grasp_fraction": grasp or [0.0] * len(coverage)}
     return {"variant": variant, "seed": seed, "env_steps": env_steps, "evaluation": evaluation}
 
 
@@ -40,12 +42,13 @@ def test_trials_train_sequentially_on_their_one_cpu_unless_told_otherwise():
 
 def test_variant_stats_pool_every_training_and_evaluation_seed():
     spec = SweepSpec(("slim",), (0, 1), 512, eval_seeds=(100, 101))
-    stats = variant_stats(spec, {Trial("slim", 0): record("slim", 0, [10, 12], [1.0, 0.9]),
-                                 Trial("slim", 1): record("slim", 1, [14, 16], [0.8, 0.9])})["slim"]
+    stats = variant_stats(spec, {Trial("slim", 0): record("slim", 0, [10, 12], [1.0, 0.9], lift=[0.1, 0.2], grasp=[0.5, 0.5]),
+                                 Trial("slim", 1): record("slim", 1, [14, 16], [0.8, 0.9], lift=[0.3, 0.2], grasp=[0.9, 0.9])})["slim"]
     # Pooled coverage 10, 12, 14, 16: mean 13, variance (9 + 1 + 1 + 9) / 4 = 5.
     assert stats["coverage_mean"] == 13.0 and stats["coverage_std"] == pytest.approx(5**0.5)
     assert stats["coverage_by_seed"] == {0: 11.0, 1: 15.0}
     assert stats["safety_ratio_mean"] == pytest.approx(0.9) and stats["trials"] == 2
+    assert stats["lift_fraction_mean"] == pytest.approx(0.2) and stats["grasp_fraction_mean"] == pytest.approx(0.7)
 
 
 def _stats(**coverage_and_safety: tuple[float, float]) -> dict:
@@ -71,11 +74,11 @@ def test_the_safety_verdict_follows_the_numbers():
 
 def test_the_table_states_the_budget_and_flags_unequal_trials():
     spec = SweepSpec(("slim", "lsd"), (0,), 1000, ("n_envs=8",), eval_seeds=(100,))
-    stats = variant_stats(spec, {Trial("slim", 0): record("slim", 0, [20], [0.99], env_steps=1024),
+    stats = variant_stats(spec, {Trial("slim", 0): record("slim", 0, [20], [0.99], env_steps=1024, lift=[0.125], grasp=[0.5]),
                                  Trial("lsd", 0): record("lsd", 0, [9], [0.01], env_steps=1536)})
     table = markdown_report(spec, stats, ["verdict one"], [Trial("lsd", 1)])
     assert "Budget: 1,000 env steps per trial (trials ran 1,024 to 1,536 (unequal)), `--set n_envs=8`" in table
-    assert "| `slim` | 1 | 20.0 +- 0.0 | 20.0 | 0.9900 +- 0.0000 |" in table
+    assert "| `slim` | 1 | 20.0 +- 0.0 | 20.0 | 0.9900 +- 0.0000 | 0.125 | 0.500 |" in table
     assert "- verdict one" in table and "Unfinished trials (not in the table): lsd-seed1" in table
 
 

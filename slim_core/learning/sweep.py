@@ -215,7 +215,8 @@ def run_on_ray(
 
 def variant_stats(spec: SweepSpec, records: dict[Trial, dict]) -> dict[str, dict]:
     """Per variant with a finished trial: coverage and safety over every (training seed,
-    evaluation seed) pair, their mean and std, and each training seed's mean."""
+    evaluation seed) pair, their mean and std, and each training seed's mean; the mean lift and
+    grasp fractions (``slim eval skills``'s) over the same pairs."""
     stats: dict[str, dict] = {}
     for variant in spec.variants:
         mine = [records[t] for t in spec.trials() if t.variant == variant and t in records]
@@ -233,6 +234,8 @@ def variant_stats(spec: SweepSpec, records: dict[Trial, dict]) -> dict[str, dict
             "safety_ratio": safety,
             "safety_ratio_mean": float(np.mean(safety)),
             "safety_ratio_std": float(np.std(safety)),
+            "lift_fraction_mean": float(np.mean([x for r in mine for x in r["evaluation"]["lift_fraction"]])),
+            "grasp_fraction_mean": float(np.mean([x for r in mine for x in r["evaluation"]["grasp_fraction"]])),
         }
     return stats
 
@@ -273,13 +276,14 @@ def markdown_report(spec: SweepSpec, stats: dict[str, dict], verdicts: list[str]
         f"Evaluation as `slim eval skills`: {spec.eval_skills} skills x {spec.eval_steps} steps, deterministic, on seeds "
         f"{', '.join(map(str, spec.eval_seeds))}; mean +- std over every (training seed, evaluation seed) pair.",
         "",
-        "| variant | trials | coverage (of 125) | coverage per training seed | safety ratio |",
-        "|---|---|---|---|---|",
+        "| variant | trials | coverage (of 125) | coverage per training seed | safety ratio | lift fraction | grasp fraction |",
+        "|---|---|---|---|---|---|---|",
     ]
     for variant, s in stats.items():
         by_seed = ", ".join(f"{c:.1f}" for c in s["coverage_by_seed"].values())
         lines.append(f"| `{variant}` | {s['trials']} | {s['coverage_mean']:.1f} +- {s['coverage_std']:.1f} | {by_seed} | "
-                     f"{s['safety_ratio_mean']:.4f} +- {s['safety_ratio_std']:.4f} |")
+                     f"{s['safety_ratio_mean']:.4f} +- {s['safety_ratio_std']:.4f} | {s['lift_fraction_mean']:.3f} | "
+                     f"{s['grasp_fraction_mean']:.3f} |")
     lines += ["", *[f"- {v}" for v in verdicts]]
     if unfinished:
         lines += ["", f"Unfinished trials (not in the table): {', '.join(t.name for t in unfinished)}"]
