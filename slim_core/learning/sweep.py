@@ -222,8 +222,10 @@ def variant_stats(spec: SweepSpec, records: dict[Trial, dict]) -> dict[str, dict
         mine = [records[t] for t in spec.trials() if t.variant == variant and t in records]
         if not mine:
             continue
-        coverage = [c for r in mine for c in r["evaluation"]["coverage"]]
-        safety = [s for r in mine for s in r["evaluation"]["safety_ratio"]]
+        def pooled(field: str) -> list[float]:  # one value per (training seed, evaluation seed) pair
+            return [x for r in mine for x in r["evaluation"][field]]
+
+        coverage, safety = pooled("coverage"), pooled("safety_ratio")
         stats[variant] = {
             "trials": len(mine),
             "env_steps": [r["env_steps"] for r in mine],
@@ -234,8 +236,8 @@ def variant_stats(spec: SweepSpec, records: dict[Trial, dict]) -> dict[str, dict
             "safety_ratio": safety,
             "safety_ratio_mean": float(np.mean(safety)),
             "safety_ratio_std": float(np.std(safety)),
-            "lift_fraction_mean": float(np.mean([x for r in mine for x in r["evaluation"]["lift_fraction"]])),
-            "grasp_fraction_mean": float(np.mean([x for r in mine for x in r["evaluation"]["grasp_fraction"]])),
+            "lift_fraction_mean": float(np.mean(pooled("lift_fraction"))),
+            "grasp_fraction_mean": float(np.mean(pooled("grasp_fraction"))),
         }
     return stats
 

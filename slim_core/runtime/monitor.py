@@ -266,11 +266,6 @@ class BrakingPredictor:
         return max(float(np.linalg.norm(OBS.get(obs, "ee_pos") - OBS.get(kinematic, "ee_pos"))),
                    float(min(np.linalg.norm(quat - kquat), np.linalg.norm(quat + kquat))))
 
-    def rollout(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
-                finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> Trajectories:
-        """``rolling_out`` to its end."""
-        return complete(self.rolling_out(obs, actions, finger_setpoint, finger_pos, finger_vel))
-
     def rolling_out(self, obs: np.ndarray, actions: np.ndarray, finger_setpoint: np.ndarray | None = None,
                     finger_pos: np.ndarray | None = None, finger_vel: np.ndarray | None = None) -> Slices[Trajectories]:
         """In slices of one twin step (and the posture drift): obs (42,), actions (K, 7) -> what each
@@ -358,7 +353,7 @@ class BrakingPredictor:
         its peak a joint's speed v falls at a rate r = -dv/dt / v that only grows (toward sqrt(k)), so
         the turn it has left is at most v / r. A joint whose speed fell over the last step by at least
         e^(-dt/settle_s) has r >= 1/settle_s now (r only grew over that step), so at most settle_s * v
-        left to turn: the stretch ``_settled`` moves the state on by, and that ``rollout`` adds to the
+        left to turn: the stretch ``_settled`` moves the state on by, and that ``rolling_out`` adds to the
         posture drift's path of such a joint before judging its limits and clearance. Its speed only
         falls, so it stays below the joint speed limit the rollout's states are below. That is exact
         for the decoupled null-space dynamics the gains are set for; on the coupled arm it is a model,

@@ -139,14 +139,18 @@ class HrlControllerNode(Node):
             self.follow_planner(values.get("state"))
 
     def on_plan(self, msg: PathMsg) -> None:
-        if self.loop is not None and self.turns is None:  # in lockstep it never stops at a goal
-            self.loop.stop_at_goal = False  # a plan starts: its planner judges the points
+        self.in_plan(True)
+
+    def in_plan(self, planned: bool) -> None:
+        """In a plan its planner alone judges the points; outside one a reached goal stops the skill
+        (in lockstep it never does)."""
+        if self.loop is not None and self.turns is None:
+            self.loop.stop_at_goal = not planned
 
     def follow_planner(self, state: str | None) -> None:
         previous, self.planner_state = self.planner_state, state
         if previous == ACTIVE and state != ACTIVE:
-            if self.turns is None and self.loop is not None:
-                self.loop.stop_at_goal = True
+            self.in_plan(False)
             self.cancel()  # the plan ended (reached, failed, cancelled): nothing left to pursue
 
     def on_observation(self, msg: JointState) -> None:
