@@ -21,15 +21,13 @@ a bonus when the goal is reached (which ends the episode).
 What counts as unsafe where: the paper's indicator I(s) is the five constraints of
 ``slim_core.safety`` (joint position, joint velocity, self-collision, end-effector velocity,
 workspace); every metric (safety ratio, Table I's safety rate, the ROS monitor) uses exactly
-those five. The *training* indicator I_train adds one event: a cube leaving the table, which
+those five. The *training* indicator I_train (``Rollout.training_unsafe``) adds one event: a cube leaving the table, which
 also ends the episode. Ending it must not pay, so ``terminal_value`` gives every term the
 value of what follows a termination: the cube lies still (no discovery, no reach) and, for
 safety, the state is valued as if it stayed unsafe for the rest of time.
 """
 
 from __future__ import annotations
-
-import numpy as np
 
 from slim_core.layout import OBS
 
@@ -43,11 +41,6 @@ def reach_reward(obs, eps: float = REACH_EPS):
     """Eq. 4 on observations (..., 42), numpy or torch: 1 / (||ee_pos - object_pos||^2 + eps) -> (...)."""
     offset = OBS.get(obs, "ee_pos") - OBS.get(obs, "object_pos")
     return 1.0 / ((offset * offset).sum(axis=-1) + eps)
-
-
-def training_unsafe(unsafe: np.ndarray, object_off_table: np.ndarray) -> np.ndarray:
-    """I_train(s'): the paper's five constraints, or a cube off the table."""
-    return np.asarray(unsafe, dtype=bool) | np.asarray(object_off_table, dtype=bool)
 
 
 def safety_reward(unsafe):

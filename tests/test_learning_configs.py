@@ -62,6 +62,19 @@ def test_config_round_trips_through_json_and_rejects_bad_values():
         get_config("slim", n_envs=3, rollout_steps=3)
     with pytest.raises(ValueError, match="unknown observation fields"):
         get_config("lsd", skill_input=("object_pos", "gripper_pos"))
+    # Values that would train something else without a word: a gamma >= 1 values a terminated
+    # episode's successor at +r / (1 - gamma) (knocking the cube off would pay), an empty batch
+    # passes the minibatch check, a SASD safety weight would be replaced by the multiplier.
+    for field, value, message in [
+        ("gamma", 1.01, "gamma"), ("gamma", 1.0, "gamma"), ("gae_lambda", 1.5, "gae_lambda"),
+        ("clip_coef", -0.2, "clip_coef"), ("learning_rate", 0.0, "learning_rate"), ("n_envs", 0, "n_envs"),
+        ("epochs", 0, "epochs"), ("skill_kappa", float("nan"), "skill_kappa"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            get_config("slim", **{field: value})
+    with pytest.raises(ValueError, match="Lagrange multiplier"):
+        get_config("sasd", advantage_weights=(1.0, 5.0))
+    assert get_config("sasd", advantage_weights=(2.0, 1.0)).weights == (2.0, 1.0)
 
 
 @pytest.mark.parametrize("name", sorted(CONFIGS))

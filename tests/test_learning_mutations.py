@@ -121,11 +121,20 @@ def test_metrics_csv_has_a_column_for_every_key_ever_logged(tmp_path):
     assert [r["env_steps"] for r in rows] == ["10", "20", "30"]
     assert [r["charts/episode_reach_return"] for r in rows] == ["", "7.0", "8.0"]
     assert [r["rewards/reach"] for r in rows] == ["1.0", "2.0", ""]
-    resumed = RunLogger(tmp_path)  # a resumed run appends under the same header
+    resumed = RunLogger(tmp_path, keep_through=30)  # a resumed run appends under the same header
     resumed.log(40, {"rewards/reach": 4.0})
     resumed.close()
     with open(tmp_path / "metrics.csv", newline="") as f:
         assert [r["rewards/reach"] for r in csv.DictReader(f)] == ["1.0", "2.0", "", "4.0"]
+    # Killed after logging step 40 with its last checkpoint at 20: the resume trains 30 and 40
+    # again, and their first rows go, so env_steps never runs backwards.
+    after_kill = RunLogger(tmp_path, keep_through=20)
+    after_kill.log(30, {"rewards/reach": 3.5})
+    after_kill.close()
+    with open(tmp_path / "metrics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["env_steps"] for r in rows] == ["10", "20", "30"] and rows[-1]["rewards/reach"] == "3.5"
+    assert list(rows[0]) == ["env_steps", "rewards/reach", "charts/episode_reach_return"]  # the header stays
 
 
 def test_critic_targets_value_every_successor_it_reuses_exactly(tmp_path):

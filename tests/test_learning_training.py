@@ -148,6 +148,23 @@ def test_an_error_in_the_overlapped_update_reaches_the_training_loop(tmp_path, m
     assert trainer.iteration == 0 and trainer.env_steps == 0
 
 
+def test_ctrl_c_during_overlapped_collection_counts_the_update_it_let_finish(tmp_path, monkeypatch):
+    """Ctrl-C reaches the collecting thread while the update thread runs on: the update ends, the
+    checkpoint saved next has learnt from that rollout, so the counters must include it."""
+    trainer = Trainer(get_config("slim", **TINY, overlap_update=True), tmp_path, seed=0, threads=1, world_config=SHORT_EPISODES)
+    trainer.train_iteration()
+    updated = []
+    monkeypatch.setattr(trainer.algorithm, "update", lambda rollout: updated.append(rollout) or {})
+
+    def interrupted(policy, rollout):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer.collector, "collect", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train_iteration()
+    assert len(updated) == 1 and trainer.iteration == 2 and trainer.env_steps == 2 * 4 * 16
+
+
 def test_resume_refuses_another_configuration(tmp_path):
     trainer = Trainer(get_config("lsd", **TINY), tmp_path, seed=0, threads=1, world_config=SHORT_EPISODES)
     trainer.train(Budget(env_steps=64), progress=False)
@@ -241,6 +258,18 @@ def test_skill_policy_api(tmp_path):
     with pytest.raises(ValueError, match="expected obs"):
         policy.act(obs[:, :40], z)
     assert default_policy_path().name == "policy.pt" and default_policy_path().parent.name == "slim"
+
+
+def test_skill_rollout_draws_from_the_prior_the_policy_was_trained_on():
+    import dataclasses
+
+    from slim_core.learning.evaluation import rollout_skills
+
+    uniform = SkillPolicy.untrained(seed=0)
+    concentrated = SkillPolicy(uniform.actor, uniform.obs_norm, dataclasses.replace(uniform.config, skill_kappa=50.0), "kappa 50")
+    # vMF(e1, 50) on S^5: E[z_1] = A_6(50) ~ 0.95; uniform on S^5: E[z_1] = 0.
+    assert rollout_skills(concentrated, n_skills=16, steps=1, seed=5, threads=1).skills[:, 0].mean() > 0.9
+    assert abs(rollout_skills(uniform, n_skills=16, steps=1, seed=5, threads=1).skills[:, 0].mean()) < 0.3
 
 
 def test_skill_rollout_shapes_start_states_and_alive_mask():

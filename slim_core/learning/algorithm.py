@@ -116,7 +116,9 @@ class MultiCriticPPO:
         advantages, returns, critic_stats = self.critic_targets(rollout, rewards)
         combined = self.combined_advantage(advantages, rollout)
         stats |= critic_stats | self.ppo_update(rollout, combined, returns)
-        self.obs_norm.update(rollout.obs)  # after the update: collection and update saw the same normalizer
+        # After the update, so that it normalizes as collection did; overlapped, the collecting
+        # snapshot's normalizer is one update older (the policy lag of ``overlap_update``).
+        self.obs_norm.update(rollout.obs)
         stats |= {f"rewards/{term}": float(r.mean()) for term, r in rewards.items()}
         stats["charts/safety_rate"] = float(1.0 - rollout.unsafe.mean())
         stats["charts/object_off_table_rate"] = float(rollout.object_off_table.mean())
@@ -129,7 +131,7 @@ class MultiCriticPPO:
             return {}
         obs, next_obs, z = rollout.flat("obs"), rollout.flat("next_obs"), rollout.flat("skills")
         next_obs_n = self.obs_norm(next_obs) if self.discriminator is not None else None  # phi reads raw states
-        objective = torch.tensor(0.0)
+        objectives = []
         for _ in range(self.config.phi_epochs):
             for idx in torch.randperm(obs.shape[0]).chunk(self.config.phi_minibatches):
                 if self.phi is not None:
@@ -139,7 +141,8 @@ class MultiCriticPPO:
                 self.skill_optimizer.zero_grad()
                 (-objective).backward()
                 self.skill_optimizer.step()
-        return {"losses/skill_objective": objective.item()}
+                objectives.append(objective.item())
+        return {"losses/skill_objective": sum(objectives) / len(objectives)}  # over the minibatches, as losses/policy
 
     @torch.no_grad()
     def reward_terms(self, rollout: Rollout) -> dict[str, torch.Tensor]:

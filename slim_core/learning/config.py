@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 
 from slim_core.layout import OBS, SKILL_DIM
@@ -164,6 +165,22 @@ class TrainConfig:
             raise ValueError(f"held_start_prob must be in [0, 1], got {self.held_start_prob!r}")
         if self.lift_weight <= 0 or (self.lift_weight != 1.0 and "object_pos" not in self.skill_input):
             raise ValueError("lift_weight must be positive, and weighs the cube's height only where skill_input has object_pos")
+        counts = ("n_envs", "rollout_steps", "skill_segment_steps", "epochs", "minibatches", "phi_epochs", "phi_minibatches")
+        too_small = [name for name in counts if getattr(self, name) < 1]
+        if too_small:
+            raise ValueError(f"{', '.join(too_small)} must be >= 1")
+        if not 0.0 < self.gamma < 1.0:  # a terminated episode's successor is valued r / (1 - gamma)
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma!r}")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda!r}")
+        positive = ("learning_rate", "phi_lr", "clip_coef", "max_grad_norm")
+        not_positive = [name for name in positive if not getattr(self, name) > 0]
+        if not_positive:
+            raise ValueError(f"{', '.join(not_positive)} must be positive")
+        if not 0.0 <= self.skill_kappa < math.inf:
+            raise ValueError(f"skill_kappa must be finite and >= 0, got {self.skill_kappa!r}")
+        if self.safety_lagrangian and self.advantage_weights and self.weights[self.critic_names.index("safety")] != 1.0:
+            raise ValueError("with safety_lagrangian the safety advantage's weight is the Lagrange multiplier: leave its advantage_weights entry 1")
         batch = self.n_envs * self.rollout_steps
         if batch % self.minibatches or batch % self.phi_minibatches:
             raise ValueError(f"batch {batch} must split evenly into minibatches")

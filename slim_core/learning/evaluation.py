@@ -53,13 +53,13 @@ def rollout_skills(
     seed: int = 0,
     threads: int = 2,
     deterministic: bool = True,
-    kappa: float = 0.0,
 ) -> SkillRollout:
-    """``n_skills`` skills from the prior, each rolled out for ``steps`` control steps."""
+    """``n_skills`` skills from the prior the policy was trained on (its ``skill_kappa``), each
+    rolled out for ``steps`` control steps."""
     if n_skills < 1 or steps < 1:
         raise ValueError("n_skills and steps must be >= 1")
     rng = np.random.default_rng(seed)
-    skills = sample_skills(n_skills, rng, kappa)
+    skills = sample_skills(n_skills, rng, policy.config.skill_kappa)
     world = PandaWorld(WorldConfig(episode_steps=steps), n_envs=n_skills, seed=seed, n_threads=threads)
     obs = world.reset(seed)
     # Per step: cube position, tool position, finger opening (frozen once the episode ended).

@@ -144,6 +144,10 @@ class _UpdateThread(threading.Thread):
             self._error = error
         self.seconds = time.perf_counter() - start
 
+    @property
+    def succeeded(self) -> bool:
+        return self._stats is not None
+
     def result(self) -> dict[str, float]:
         if self._error is not None:
             raise self._error
@@ -198,9 +202,7 @@ class Trainer:
         start = time.perf_counter()
         stats, collect_s, update_s = self._overlapped_iteration() if self.config.overlap_update else self._sequential_iteration()
         done = time.perf_counter()
-        batch = self.collector.env_steps(self.rollout)
-        self.iteration += 1
-        self.env_steps += batch
+        batch = self._count_learnt()
         self.wall_seconds += done - start
         stats |= {
             "perf/steps_per_s": batch / (done - start),
@@ -210,6 +212,13 @@ class Trainer:
             "charts/iteration": float(self.iteration),
         }
         return stats
+
+    def _count_learnt(self) -> int:
+        """Count the rollout just learnt from (``self.rollout``); returns its env steps."""
+        batch = self.collector.env_steps(self.rollout)
+        self.iteration += 1
+        self.env_steps += batch
+        return batch
 
     def _sequential_iteration(self) -> tuple[dict[str, float], float, float]:
         start = time.perf_counter()
@@ -235,8 +244,12 @@ class Trainer:
             start = time.perf_counter()
             next_stats = self.collector.collect(before_update, spare)
             collect_s = time.perf_counter() - start
-        finally:
-            update.join()
+        except BaseException:  # Ctrl-C reaches this thread only: the update runs to its end,
+            update.join()  # and the checkpoint saved next has learnt from its rollout
+            if update.succeeded:
+                self._count_learnt()
+            raise
+        update.join()
         self._pending, self._spare_rollout, self.rollout = (spare, next_stats), rollout, spare
         return stats | update.result(), collect_s, update.seconds
 
@@ -245,7 +258,7 @@ class Trainer:
     def train(self, budget: Budget, progress: bool = True) -> dict[str, float]:
         """Train until the budget is spent (the step budget counts the whole run, resumed
         sessions included; the wall-time budget counts this session). Returns the last scalars."""
-        self.logger = self.logger or RunLogger(self.out_dir)
+        self.logger = self.logger or RunLogger(self.out_dir, keep_through=self.env_steps)
         session_start = time.perf_counter()
         stats: dict[str, float] = {}
         bar = _progress_bar(budget, self.env_steps, self.config.name, disable=not progress)

@@ -23,7 +23,7 @@ class Rollout:
     obs: torch.Tensor  # (T, N, 42) raw observations s_t
     skills: torch.Tensor  # (T, N, C) the conditioning c_t: skill z_t (C = 6), or the goal of a downstream task
     next_obs: torch.Tensor  # (T, N, 42) s_{t+1}
-    next_skills: torch.Tensor  # (T, N, 6)
+    next_skills: torch.Tensor  # (T, N, C) the conditioning paired with s_{t+1}
     arm_actions: torch.Tensor  # (T, N, 6) unclipped Gaussian samples
     gripper_actions: torch.Tensor  # (T, N) 1 = close, 0 = open
     log_probs: torch.Tensor  # (T, N) log pi(a_t | s_t, z_t) at collection time
@@ -51,7 +51,7 @@ class Rollout:
 
     @property
     def training_unsafe(self) -> torch.Tensor:
-        """I_train(s_{t+1}) (``slim_core.rewards.training_unsafe``) as 0/1."""
+        """I_train(s_{t+1}) as 0/1: the paper's five constraints, or the cube off the table."""
         return torch.maximum(self.unsafe, self.object_off_table)
 
     @property
