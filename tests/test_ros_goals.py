@@ -108,12 +108,14 @@ def test_bad_input_is_refused_on_diagnostics_and_the_plan_runs_on(graph):
     frame = path_msg(far, frame_id="map")
     many = path_msg([[0.5, 0.0, 0.025]] * 101)
     slots = to_msg(PoseArray, m.pose_array(0, np.array([[0.5, 0.0, 0.025, 1, 0, 0, 0]] * 2)))
+    no_cubes = to_msg(PoseArray, m.pose_array(0, np.zeros((0, 7))))  # a stranger's empty cube poses
     cases = [(graph.pub[rec.WAYPOINTS], msg) for msg in (stale, nan, below, frame, many)] + [(graph.pub[rec.ARRANGEMENT], slots)]
+    cases.append((graph.probe.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES)), no_cubes))
     for publisher, msg in cases:
         publisher.publish(msg)
     reasons = ["stale", "NaN or Inf", "below the table top", "unknown frame_id 'map'", "101 points, at most 100",
-               "arrangement has 2 poses, the world has 1 cubes"]
-    graph.spin_until(lambda: len(graph.probe.statuses("waypoint_planner")) >= len(reasons), 5, "six rejections")
+               "arrangement has 2 poses, the world has 1 cubes", "dropped cube poses: 0 cube poses, expected at least 1"]
+    graph.spin_until(lambda: len(graph.probe.statuses("waypoint_planner")) >= len(reasons), 5, "seven rejections")
     messages = graph.probe.statuses("waypoint_planner")  # topics are not ordered with each other
     assert all(sum(reason in message for message in messages) == 1 for reason in reasons), messages
     graph.spin_for(0.1)

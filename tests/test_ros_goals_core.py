@@ -93,6 +93,21 @@ def test_planner_loop_ends_reached_or_failed():
     assert loop.state == FAILED and "missed points [0]" in loop.status()["reason"]
 
 
+def test_planner_loop_refuses_cube_poses_that_miss_the_plans_cubes():
+    loop = PlannerLoop(PlannerConfig(steps_per_point=5))
+    with pytest.raises(ValueError, match="0 cube poses, expected at least 1"):
+        loop.step(np.zeros((0, 3)))  # idle too: a world always has a cube
+    two = np.array([[0.4, 0.0, 0.025], [0.6, 0.0, 0.025]])
+    loop.arrange(np.array([[0.5, 0.1, 0.025], [0.5, 0.1, 0.075]]), two)
+    before = loop.status()
+    for bad in (two[:1], np.zeros((2, 2)), np.zeros(3)):
+        with pytest.raises(ValueError, match="cube poses, expected at least 2"):
+            loop.step(bad)
+    assert loop.status() == before  # nothing judged
+    loop.step(two)
+    assert loop.status()["pursued"] == 0
+
+
 def test_planner_loop_fails_a_running_plan_when_the_episode_changes():
     loop = PlannerLoop(PlannerConfig(steps_per_point=5))
     loop.world_episode(3)  # the first number heard (the simulator's current one) is no reset

@@ -69,12 +69,18 @@ class PlannerLoop:
 
     # ------------------------------------------------------------------ stepping
     def step(self, cube_positions: np.ndarray) -> None:
-        """Judge one control step: every cube's position (C, 3) after it."""
+        """Judge one control step: every cube's position (C, 3) after it. Poses that do not cover
+        the plan's cubes raise ValueError and change nothing."""
+        cube_positions = np.asarray(cube_positions, dtype=np.float64)
+        needed = 1 + int(self.planner.object_of_point[0, : int(self.planner.n_points[0])].max()) if self.state == ACTIVE else 1
+        if cube_positions.ndim != 2 or cube_positions.shape[1] != 3 or len(cube_positions) < needed:
+            count = len(cube_positions) if cube_positions.ndim else 0
+            raise ValueError(f"{count} cube poses, expected at least {needed}" + (" (the plan's cubes)" if self.state == ACTIVE else ""))
         self.pursued = None  # a step after the plan ended is judged by nobody
         if self.state != ACTIVE:
             return
         self.pursued = int(self.planner.goal_index[0])
-        self.planner.update(np.asarray(cube_positions, dtype=np.float64)[None])
+        self.planner.update(cube_positions[None])
         if bool(self.planner.finished[0]):
             missed = self.planner.progress()["missed_points"]
             self.state = FAILED if missed else REACHED

@@ -42,7 +42,7 @@ from slim_core.runtime.goals import Goal, GoalRules, validate_goal
 from slim_core.runtime.lockstep import Turn, Turns
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_values, validate_observation
-from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
+from slim_ros.plumbing import guarded, parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
 
@@ -88,11 +88,11 @@ class HrlControllerNode(Node):
         except (ValueError, FileNotFoundError) as error:
             self.unavailable = f"controller {controller!r} unavailable: {error}"
             self.reject(self.unavailable)
-        self.create_subscription(JointState, rec.OBSERVATION, self.on_observation, qos(rec.OBSERVATION))
-        self.create_subscription(PoseStamped, rec.GOAL, self.on_goal, qos(rec.GOAL))
-        self.create_subscription(PathMsg, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
-        self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, self.on_planner_status, qos(rec.PLANNER_STATUS))
-        self.create_subscription(PathMsg, rec.PLAN, self.on_plan, qos(rec.PLAN))
+        self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, self.reject), qos(rec.OBSERVATION))
+        self.create_subscription(PoseStamped, rec.GOAL, guarded(self.on_goal, self.reject), qos(rec.GOAL))
+        self.create_subscription(PathMsg, rec.WAYPOINTS, guarded(self.on_waypoints, self.reject), qos(rec.WAYPOINTS))
+        self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, guarded(self.on_planner_status, self.reject), qos(rec.PLANNER_STATUS))
+        self.create_subscription(PathMsg, rec.PLAN, guarded(self.on_plan, self.reject), qos(rec.PLAN))
         self.description = f"{controller}, task {task}, K = {steps}" + (", lockstep" if lockstep else "") + (f" ({self.unavailable})" if self.unavailable else "")
         # "ready" once the executor hears /slim/skill: a skill published before that would be lost.
         ready_when_matched(self, [self.pub_skill], f"hrl_controller ready: {self.description}")

@@ -30,7 +30,7 @@ from slim_core.recording import topics as rec
 from slim_core.runtime.goals import GoalRules, validate_arrangement, validate_path
 from slim_core.runtime.planner_loop import FAILED, PlannerLoop
 from slim_core.runtime.validation import StampPolicy
-from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, run, stamp_ns, to_msg
+from slim_ros.plumbing import guarded, parameter_declarer, qos, ready_when_matched, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
 
@@ -62,12 +62,12 @@ class WaypointPlannerNode(Node):
         self.pub_cube = self.create_publisher(Int64, rec.ACTIVE_CUBE, qos(rec.ACTIVE_CUBE))
         self.pub_status = self.create_publisher(DiagnosticArray, rec.PLANNER_STATUS, qos(rec.PLANNER_STATUS))
         self.pub_diag = self.create_publisher(DiagnosticArray, rec.DIAGNOSTICS, qos(rec.DIAGNOSTICS))
-        self.create_subscription(Path, rec.WAYPOINTS, self.on_waypoints, qos(rec.WAYPOINTS))
-        self.create_subscription(PoseArray, rec.ARRANGEMENT, self.on_arrangement, qos(rec.ARRANGEMENT))
+        self.create_subscription(Path, rec.WAYPOINTS, guarded(self.on_waypoints, self.reject), qos(rec.WAYPOINTS))
+        self.create_subscription(PoseArray, rec.ARRANGEMENT, guarded(self.on_arrangement, self.reject), qos(rec.ARRANGEMENT))
         # The episode before the cube poses: the simulator publishes a new episode's number first,
         # and the executor takes ready subscriptions in creation order.
-        self.create_subscription(Int64, rec.EPISODE, self.on_episode, qos(rec.EPISODE))
-        self.create_subscription(PoseArray, rec.OBJECT_POSES, self.on_cube_poses, qos(rec.OBJECT_POSES))
+        self.create_subscription(Int64, rec.EPISODE, guarded(self.on_episode, self.reject), qos(rec.EPISODE))
+        self.create_subscription(PoseArray, rec.OBJECT_POSES, guarded(self.on_cube_poses, self.reject), qos(rec.OBJECT_POSES))
         self.description = f"{timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}"
         # "ready" once the controller hears /slim/goal: a goal published before that would be lost.
         ready_when_matched(self, [self.pub_goal], f"waypoint_planner ready: {self.description}")
@@ -116,9 +116,13 @@ class WaypointPlannerNode(Node):
         stamp = stamp_ns(msg.header.stamp)
         if stamp == self.cubes_stamp and np.array_equal(cubes, self.cubes):
             return  # the same state again: judged once
-        self.cubes, self.cubes_stamp = cubes, stamp
         state = self.loop.state
-        self.loop.step(cubes)
+        try:
+            self.loop.step(cubes)
+        except ValueError as error:
+            self.reject(f"dropped cube poses: {error}")
+            return
+        self.cubes, self.cubes_stamp = cubes, stamp
         if self.loop.state != state:
             self.get_logger().info(f"plan {self.loop.plan_id} {self.loop.state}: {self.loop.reason}")
         self.publish_changes()
