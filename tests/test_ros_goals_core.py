@@ -200,10 +200,11 @@ def test_send_builds_each_message_and_refuses_bad_input_in_one_line():
     assert len(outgoing("waypoints", ["0.5,0,0.025;0.55,0,0.025"]).build(5, None)["poses"]) == 2
     assert outgoing("cancel", []).build(5, None)["poses"] == []
     assert outgoing("reset", ["7"]).build(5, None) == {"data": 7}
+    assert outgoing("reset", ["-1"]).build(5, None) == {"data": -1}  # what the simulator takes as "its next seed"
     assert len(outgoing("arrange", ["pyramid"]).build(5, None)["poses"]) == 3
     for command, values, reason in [("waypoints", ["9"], "row 9 does not exist"), ("waypoints", ["0.5,0"], "three numbers"),
                                     ("goal", ["0.5", "0", "-1"], "below the table"), ("arrange", ["tower"], "line|pyramid"),
-                                    ("reset", ["x"], "SEED"), ("jump", [], "unknown command")]:
+                                    ("reset", ["x"], "SEED"), ("reset", ["-5"], "-1: the world's next seed"), ("jump", [], "unknown command")]:
         with pytest.raises(ValueError, match=reason):
             outgoing(command, values)
 

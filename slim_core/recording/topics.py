@@ -113,7 +113,7 @@ RUNTIME_TOPICS: dict[str, Topic] = {
         Topic(DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "on event", "every node",
               "rejected input (the reason), command-timeout holds"),
         Topic(RESET, "std_msgs/msg/Int64", _STREAM, "on demand", "user",
-              "reset the world with this seed (< 0: next seed of its stream)"),
+              "reset the world with this seed (-1: next seed of its stream)"),
         # Transient local, depth 1: a node that joins late still learns the current episode.
         Topic(EPISODE, "std_msgs/msg/Int64", Qos(durability="transient_local", depth=1), "on start and after each reset",
               "panda_sim", "episodes since the simulator started: 0, then +1 at every reset (its own: time limit, "

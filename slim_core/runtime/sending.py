@@ -81,8 +81,8 @@ def outgoing(command: str, values: list[str]) -> Outgoing:
             raise ValueError("usage: slim ros send cancel")
         return Outgoing(rec.WAYPOINTS, lambda stamp, cube: m.path(stamp, np.zeros((0, 3))))
     if command == "reset":
-        if len(values) != 1 or not values[0].lstrip("-").isdigit():
-            raise ValueError("usage: slim ros send reset SEED (an integer; < 0: the world's next seed)")
+        if len(values) != 1 or not values[0].lstrip("-").isdigit() or int(values[0]) < -1:
+            raise ValueError("usage: slim ros send reset SEED (an integer >= 0; -1: the world's next seed)")
         seed = int(values[0])
         return Outgoing(rec.RESET, lambda stamp, cube: {"data": seed})
     raise ValueError(f"unknown command {command!r}; known: {', '.join(COMMANDS)}")
