@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import numpy as np
+from std_msgs.msg import Int64
 
 from slim_core.recording import topics as rec
 from slim_core.recording.analyze import plan_arrays_from_bag
@@ -56,6 +57,16 @@ def test_a_lockstep_simulator_waits_for_the_command_stamped_with_its_state_and_r
         publisher.publish(command(SIM_CLOCK_START_NS))
         graph.spin_until(lambda: stamp_ns(probe.observations[-1].header.stamp) > SIM_CLOCK_START_NS, 5, "one step")
         assert stamp_ns(probe.observations[-1].header.stamp) == SIM_CLOCK_START_NS + 50_000_000
+        # A reset takes a control period: its state has a stamp of its own, and is answered like any other
+        # (it used to share the last state's stamp, which the lockstep nodes took as answered already).
+        graph.spin_until(lambda: probe.pub_reset.get_subscription_count() >= 1, 5, "the simulator on /slim/reset")
+        probe.pub_reset.publish(Int64(data=4))
+        reset_ns = SIM_CLOCK_START_NS + 100_000_000
+        graph.spin_until(lambda: stamp_ns(probe.observations[-1].header.stamp) == reset_ns, 5, "the reset's state")
+        publisher.publish(command(reset_ns - 50_000_000))  # the answer to the state before the reset
+        graph.spin_until(lambda: any("before its reset" in s for s in probe.statuses("panda_sim")), 5, "the late answer refused")
+        publisher.publish(command(reset_ns))
+        graph.spin_until(lambda: stamp_ns(probe.observations[-1].header.stamp) == reset_ns + 50_000_000, 5, "a step in the new episode")
     finally:
         graph.shutdown()
 

@@ -236,9 +236,12 @@ def test_sim_loop_counts_every_reset_its_own_and_commanded():
     fresh = opening()
     loop.step(0.10)  # a hold in the new episode keeps the gripper open, as the episode began
     assert opening() == pytest.approx(fresh, abs=1e-3)
+    before_reset = loop.sim_time_ns
     loop.reset(seed=3)
     assert loop.episode == 2
-    assert loop.total_steps == 3  # the simulated clock runs on
+    # The simulated clock runs on, and a reset takes a control period of it: the new episode's
+    # first state never shares a stamp with the last state before the reset.
+    assert loop.clock_ticks == 4 and loop.sim_time_ns == before_reset + 50_000_000
 
 
 # ---------------------------------------------------------------- plumbing

@@ -9,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from nav_msgs.msg import Path
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import Int64
 
 from slim_core.layout import GRIPPER_STATE, OBS
@@ -69,6 +69,19 @@ def test_reset_with_a_seed_reproduces_that_world(graph):
     # The reset publishes the new episode's first state at once (before any step).
     match = [np.allclose(OBS.get(o, "object_pos"), OBS.get(expected, "object_pos"), atol=1e-9) for o in observed]
     assert any(match), "no observation matched a fresh world reset with seed 7"
+
+
+def test_a_reset_takes_a_tick_and_a_command_for_the_world_before_it_is_dropped(graph):
+    probe, sim = graph.probe, graph.nodes["panda_sim"]
+    graph.spin_for(1.1)  # past reset_min_interval_s since the previous test's reset
+    before = sim.state_ns
+    sim.on_reset(Int64(data=3))  # called here, so no step comes between the reset and the late command
+    assert sim.state_ns == sim.episode_start_ns == before + 50_000_000  # a stamp of its own: not a replay
+    late = to_msg(Joy, m.arm_command(before, np.array([1.0, 0, 0, 0, 0, 0, -1.0])))  # the answer to the old state
+    sim.on_command(late)
+    assert sim.loop._pending is None  # not queued for the new episode
+    graph.spin_until(lambda: any("computed for the world before its reset" in s for s in probe.statuses("panda_sim")), 5,
+                     "the simulator to report the dropped command")
 
 
 def test_several_cubes_come_as_a_pose_array(graph):

@@ -135,14 +135,16 @@ class SimLoop:
         self.stats = LoopStats()
         self._pending: np.ndarray | None = None
         self._close_gripper = False
-        self.total_steps = 0  # never reset: the simulated clock runs on across episodes
+        self.clock_ticks = 0
+        """control periods of simulated time: one per step and one per commanded reset, so no
+        state of a new episode carries the stamp of one before it (the clock runs on across episodes)."""
         self.episode = 0
         """resets since the start, the world's own (time limit, a cube off the table) and commanded ones."""
 
     @property
     def sim_time_ns(self) -> int:
-        """Monotonic simulated time (for /clock): SIM_CLOCK_START_NS + steps x control period."""
-        return SIM_CLOCK_START_NS + round(self.total_steps * self.control_dt * 1e9)
+        """Monotonic simulated time (for /clock): SIM_CLOCK_START_NS + clock ticks x control period."""
+        return SIM_CLOCK_START_NS + round(self.clock_ticks * self.control_dt * 1e9)
 
     @property
     def control_dt(self) -> float:
@@ -170,7 +172,7 @@ class SimLoop:
         ended = bool(result.terminated[0] or result.truncated[0])  # the world reset itself inside step
         self.episode += ended
         self._close_gripper = not ended and bool(action[ACTION["gripper"]][0] > 0)  # a new episode starts open
-        self.total_steps += 1
+        self.clock_ticks += 1
         self.stats.step_times.append(now)
         self.stats.sim_time += self.control_dt
         return result
@@ -190,6 +192,7 @@ class SimLoop:
     def reset(self, seed: int | None) -> np.ndarray:
         self.obs = self.world.reset(seed)[0]
         self.episode += 1
+        self.clock_ticks += 1
         self._pending = None
         self._close_gripper = False
         return self.obs

@@ -50,6 +50,7 @@ class PandaSim(Node):
         if self.lockstep and not self.publish_clock:
             raise ValueError("lockstep needs publish_clock: true (a waiting world's states must not go stale in wall time)")
         self.state_ns: int | None = None  # the stamp of the state last published
+        self.episode_start_ns = 0  # the stamp of the current episode's first state
         self.state_published_s = 0.0  # when (perf_counter)
         self.stats_path = p["stats_path"]
         self.frames = tuple(p["command_frames"])
@@ -124,6 +125,9 @@ class PandaSim(Node):
         now = self.now_ns()
         try:
             action = joy_to_action(msg, now, self.frames, self.stamp_policy)
+            if stamp_ns(msg.header.stamp) < self.episode_start_ns:
+                raise InvalidMessage(f"stamped {stamp_ns(msg.header.stamp)} ns, before this episode's first state "
+                                     f"({self.episode_start_ns} ns): computed for the world before its reset")
             if self.lockstep and stamp_ns(msg.header.stamp) != self.state_ns:
                 raise InvalidMessage("lockstep: not the answer to the current state")
             self.command_source.admit(stamp_ns(msg.header.stamp), now)  # last: a refused command sets no order
@@ -190,7 +194,7 @@ class PandaSim(Node):
         if self.publish_clock:
             self.pub_clock.publish(to_msg(Clock, m.clock(stamp)))
         if self.loop.episode != self.published_episode:  # before the new episode's state, so it is judged as new
-            self.published_episode = self.loop.episode
+            self.published_episode, self.episode_start_ns = self.loop.episode, stamp
             self.pub_episode.publish(Int64(data=self.published_episode))
         self.pub_joints.publish(to_msg(JointState, m.joint_state(stamp, world.joint_names, world.joint_positions()[0], world.joint_velocities()[0])))
         self.pub_ee.publish(to_msg(PoseStamped, m.pose_stamped(stamp, OBS.get(obs, "ee_pos"), OBS.get(obs, "ee_quat"))))
