@@ -74,8 +74,8 @@ def path_msg(points, stamp_ns=0, frame_id="world") -> Path:
 
 def test_every_input_topic_matches_a_ros_default_qos_publisher(graph):
     # Besides the recorder: waypoints: planner + controller; goal: controller + this test's probe; skill:
-    # executor, monitor (judging ahead) + the probe; reset: sim (the planner hears resets on /slim/episode)
-    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 2, rec.RESET: 2, rec.SKILL: 4}
+    # executor, monitor (judging ahead) + the probe; active cube: sim + planner; reset: sim (the planner hears resets on /slim/episode)
+    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 3, rec.RESET: 2, rec.SKILL: 4}
     graph.spin_until(lambda: all(graph.pub[t].get_subscription_count() >= n for t, n in expected.items()), 10,
                      "every node's subscription to match")
     assert {t: graph.pub[t].get_subscription_count() for t in expected} == expected
@@ -111,11 +111,13 @@ def test_bad_input_is_refused_on_diagnostics_and_the_plan_runs_on(graph):
     no_cubes = to_msg(PoseArray, m.pose_array(0, np.zeros((0, 7))))  # a stranger's empty cube poses
     cases = [(graph.pub[rec.WAYPOINTS], msg) for msg in (stale, nan, below, frame, many)] + [(graph.pub[rec.ARRANGEMENT], slots)]
     cases.append((graph.probe.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES)), no_cubes))
+    cases.append((graph.pub[rec.ACTIVE_CUBE], Int64(data=1)))  # a one-cube world
     for publisher, msg in cases:
         publisher.publish(msg)
     reasons = ["stale", "NaN or Inf", "below the table top", "unknown frame_id 'map'", "101 points, at most 100",
-               "arrangement has 2 poses, the world has 1 cubes", "dropped cube poses: 0 cube poses, expected at least 1"]
-    graph.spin_until(lambda: len(graph.probe.statuses("waypoint_planner")) >= len(reasons), 5, "seven rejections")
+               "arrangement has 2 poses, the world has 1 cubes", "dropped cube poses: 0 cube poses, expected at least 1",
+               "refused active cube 1: no cube 1 in a world of 1 cubes"]
+    graph.spin_until(lambda: len(graph.probe.statuses("waypoint_planner")) >= len(reasons), 5, "eight rejections")
     messages = graph.probe.statuses("waypoint_planner")  # topics are not ordered with each other
     assert all(sum(reason in message for message in messages) == 1 for reason in reasons), messages
     graph.spin_for(0.1)

@@ -108,6 +108,21 @@ def test_planner_loop_refuses_cube_poses_that_miss_the_plans_cubes():
     assert loop.status()["pursued"] == 0
 
 
+def test_a_users_cube_choice_sets_the_next_paths_cube_and_is_refused_during_a_plan():
+    loop = PlannerLoop(PlannerConfig(steps_per_point=5))
+    loop.choose_cube(2, n_cubes=3)
+    loop.follow(POINTS[:1])
+    assert loop.planner.object_of_point[0, 0] == 2  # the path is for the chosen cube
+    with pytest.raises(ValueError, match="plan 1 moves cube 2 now"):
+        loop.choose_cube(0, n_cubes=3)
+    loop.choose_cube(2, n_cubes=3)  # the plan's own cube: nothing to refuse
+    loop.cancel()
+    for bad in (3, -1):
+        with pytest.raises(ValueError, match=f"no cube {bad} in a world of 3 cubes"):
+            loop.choose_cube(bad, n_cubes=3)
+    assert loop.active_cube == 2
+
+
 def test_planner_loop_fails_a_running_plan_when_the_episode_changes():
     loop = PlannerLoop(PlannerConfig(steps_per_point=5))
     loop.world_episode(3)  # the first number heard (the simulator's current one) is no reset

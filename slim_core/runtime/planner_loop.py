@@ -56,6 +56,15 @@ class PlannerLoop:
         self.pursued = None
         self.active_cube = int(planner.active_object[0])
 
+    def choose_cube(self, index: int, n_cubes: int | None = None) -> None:
+        """A user's choice of the cube the next path is for (``/slim/active_cube``; ``n_cubes``: the
+        world's, when known). Refused (ValueError) while a plan runs: its points belong to its own cubes."""
+        if index < 0 or (n_cubes is not None and index >= n_cubes):
+            raise ValueError(f"no cube {index} in a world of {n_cubes if n_cubes is not None else 'some'} cubes")
+        if self.state == ACTIVE and index != self.active_cube:
+            raise ValueError(f"plan {self.plan_id} moves cube {self.active_cube} now: cancel it first")
+        self.active_cube = int(index)
+
     def cancel(self, reason: str = "cancelled") -> None:
         self.planner, self.state, self.reason, self.pursued = None, IDLE, reason, None
 

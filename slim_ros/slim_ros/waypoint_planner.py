@@ -2,8 +2,9 @@
 
 Subscribes to /slim/waypoints (nav_msgs/Path: the active cube's waypoints; a new Path preempts
 the running one, an empty Path cancels and holds the arm), /slim/arrangement (geometry_msgs/
-PoseArray: one slot per cube, bottom-up), every cube's pose after each control step and the
-simulator's episode counter (/slim/episode: a change fails the running plan). Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
+PoseArray: one slot per cube, bottom-up), /slim/active_cube (a user's choice of the cube the next
+Path is for; refused while a plan runs, whose cube is then named again), every cube's pose after
+each control step and the simulator's episode counter (/slim/episode: a change fails the running plan). Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
 they change, and its progress on /slim/planner_status after every control step, stamped with
 the cube poses it judged, and once more when a plan starts or is cancelled (stamped with the last
 cube poses, judging nothing): each status counts the goals published so far, which is how a
@@ -15,6 +16,7 @@ Rejected input goes to /diagnostics with the reason; a running plan is not distu
 from __future__ import annotations
 
 import sys
+from collections import Counter
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -68,6 +70,10 @@ class WaypointPlannerNode(Node):
         # and the executor takes ready subscriptions in creation order.
         self.create_subscription(Int64, rec.EPISODE, guarded(self.on_episode, self.reject), qos(rec.EPISODE))
         self.create_subscription(PoseArray, rec.OBJECT_POSES, guarded(self.on_cube_poses, self.reject), qos(rec.OBJECT_POSES))
+        # A user's cube choice. The planner hears its own messages too, maybe after its next switch
+        # (an arrangement): each one it sent and has not heard back yet is its own echo.
+        self.unheard_cubes: Counter[int] = Counter()
+        self.create_subscription(Int64, rec.ACTIVE_CUBE, guarded(self.on_active_cube, self.reject), qos(rec.ACTIVE_CUBE))
         self.description = f"{timeout_s:g} s per waypoint, stop_on_miss {stop_on_miss}"
         # "ready" once the controller hears /slim/goal: a goal published before that would be lost.
         ready_when_matched(self, [self.pub_goal], f"waypoint_planner ready: {self.description}")
@@ -128,6 +134,22 @@ class WaypointPlannerNode(Node):
         self.publish_changes()
         self.publish_status(stamp)
 
+    def on_active_cube(self, msg: Int64) -> None:
+        if self.unheard_cubes[int(msg.data)] > 0:
+            self.unheard_cubes[int(msg.data)] -= 1
+            return
+        if int(msg.data) == self.loop.active_cube:
+            return
+        try:
+            self.loop.choose_cube(int(msg.data), None if self.cubes is None else len(self.cubes))
+        except ValueError as error:
+            self.reject(f"refused active cube {msg.data}: {error}")
+            self.published_cube = None  # the simulator took the switch: name the plan's cube again
+            self.publish_changes()
+            return
+        self.published_cube = self.loop.active_cube  # the simulator took it from the same message
+        self.get_logger().info(f"the next path is for cube {self.loop.active_cube}")
+
     def on_episode(self, msg: Int64) -> None:
         state = self.loop.state
         self.loop.world_episode(int(msg.data))
@@ -145,6 +167,7 @@ class WaypointPlannerNode(Node):
             msg = Int64()
             msg.data = self.published_cube
             self.pub_cube.publish(msg)
+            self.unheard_cubes[self.published_cube] += 1
         goal = self.loop.goal
         if goal is None:
             self.published_goal = None
