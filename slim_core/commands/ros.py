@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     run_parser.add_argument("--policy", default="", help="skill policy file for the executor and the controller (default: policies/slim/policy.pt)")
     run_parser.add_argument("--record", metavar="DIR", help="also record every graph topic to this new bag folder")
     run_parser.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (default: until Ctrl-C)")
-    run_parser.add_argument("--real-time-factor", type=float, default=1.0, help="simulated / wall time; 0 = as fast as the graph answers")
+    run_parser.add_argument("--real-time-factor", type=float, default=1.0, help="simulated / wall time; 0 = unthrottled, as fast as the graph answers")
     run_parser.add_argument("--realtime-priority", type=int, default=0,
                             help="run executor and monitor under SCHED_FIFO at this priority, the simulator one above (needs root; e.g. 10)")
     run_parser.add_argument("--params", help="params YAML (default: slim_ros/config/slim_ros.yaml)")

@@ -8,8 +8,8 @@ metrics from it and gets the same results.
 Per step t (stamp (t + 1) * control_dt, sim time): /clock, /joint_states, /slim/ee_pose,
 /slim/object_pose, /slim/object_poses (several cubes), /slim/observation, /slim/arm_command,
 /slim/rewards, /slim/safety. On change: /slim/skill, /slim/goal; once: /slim/waypoints.
-The arm command is a sensor_msgs/Joy, as on the ROS graph: the arm delta clipped to [-1, 1]
-(float32) and the gripper bit, which is what the world applies.
+The arm command is a sensor_msgs/Joy, as on the ROS graph: the arm delta as requested (float32;
+the world clips it to [-1, 1] where it enters) and the gripper bit.
 
 Why it buffers: encoding eight messages one by one costs ~50-100 us a step in Python, 4-10 %
 of a 1.4 ms world step. ``record_step`` only copies the step's numbers (a few us); every

@@ -3,7 +3,7 @@
 panda_sim:
   ros__parameters:
     control_hz: 20.0
-    real_time_factor: 1.0       # 0 = lockstep: step as soon as the graph answers
+    real_time_factor: 1.0       # 0 = unthrottled: step as soon as the graph answers (deterministic: lockstep)
     n_cubes: 1
     seed: 0
     episode_steps: 0            # 0 = no time limit: the world resets only on /slim/reset or a cube off the table
@@ -64,4 +64,4 @@ waypoint_planner:
 
 recorder:
   ros__parameters:
-    output_dir: "runs/ros_bag"
+    output_dir: ""              # empty = a new runs/ros_bag_<date-time> each launch (a bag folder is never reused)

@@ -4,8 +4,8 @@ Publishes the observation, joint states, tool and cube poses (and /clock) every 
 step, and the episode counter (/slim/episode, transient local) at start and after every reset,
 its own (time limit, a cube off the table) or commanded; applies each validated arm command
 for one step (``slim_core.runtime.sim_loop``).
-With ``real_time_factor`` 0 it steps in lockstep with the graph: as soon as the command
-answering the last observation arrives, or after one control period without one.
+With ``real_time_factor`` 0 it runs unthrottled: it steps as soon as the command answering the
+last observation arrives, or after one control period (wall time) without one.
 With ``lockstep`` (``slim_core.runtime.lockstep``; needs ``publish_clock``) it steps only on the
 command stamped with the current state's time, however long that takes, never on its own (no
 holds before a plan starts), and republishes the state it waits on every
@@ -91,7 +91,7 @@ class PandaSim(Node):
         return {
             "control_hz": declare("control_hz", 20.0, "control steps per simulated second",
                                   floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)]),
-            "real_time_factor": declare("real_time_factor", 1.0, "simulated / wall time; 0 = lockstep, as fast as the graph answers",
+            "real_time_factor": declare("real_time_factor", 1.0, "simulated / wall time; 0 = unthrottled, as fast as the graph answers (deterministic stepping: lockstep)",
                                         floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]),
             "n_cubes": declare("n_cubes", 1, "cubes on the table", integer_range=[IntegerRange(from_value=1, to_value=8)]),
             "seed": declare("seed", 0, "random seed of the world's resets"),

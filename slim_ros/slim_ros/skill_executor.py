@@ -1,7 +1,8 @@
 """skill_executor: runs the skill policy pi(a | s, z) on every observation.
 
 Subscribes to the observation and the skill vector z; publishes one arm command per
-observation, stamped with the time the observation arrived, to the safety monitor.
+observation, stamped with that observation's own stamp (the time of the state it answers: the
+monitor judges it against that state), to the safety monitor.
 
 With ``act_ahead`` it computes the next command while the robot steps, from the command the monitor
 sent (/slim/arm_command) and the state it leads to (``SkillExecutor.prepare``), and sends it as soon as
