@@ -6,6 +6,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from slim_core.control import make_selector
 from slim_core.control.planner import WaypointPlanner
@@ -13,7 +14,7 @@ from slim_core.control.rollout import FixedGoals, goal_conditioned_rollout
 from slim_core.control.zero_shot import ZeroShotSelector
 from slim_core.layout import OBS
 from slim_core.learning.networks import StatePhi
-from slim_core.learning.policy import SkillPolicy
+from slim_core.learning.policy import SkillPolicy, one_torch_thread
 from slim_core.learning.skills import sample_skills
 from slim_core.world import PandaWorld, WorldConfig
 
@@ -51,12 +52,19 @@ def test_zero_shot_picks_the_skill_that_points_towards_the_goal():
     assert np.all(chosen[:, None] >= gain - 1e-12) and np.allclose(np.linalg.norm(z, axis=1), 1.0)
 
 
-def test_orientation_goals_replace_the_cube_quaternion_and_reached_goals_give_a_unit_skill():
+def test_orientation_goals_turn_the_cube_to_the_nearest_equivalent_and_reached_goals_give_a_unit_skill():
     selector = ZeroShotSelector(_linear_phi(np.eye(6, 42, k=OBS["object_quat"].start)), task="orientation")
     obs = _obs(1, np.random.default_rng(1))
-    goal = np.array([[0.0, 1.0, 0.0, 0.0]])
-    assert OBS.get(selector.goal_states(obs, goal), "object_quat").tolist() == goal.tolist()
+    OBS.get(obs, "object_quat")[:] = [1.0, 0.0, 0.0, 0.0]
+    goal = np.array([[np.cos(np.pi / 3), 0.0, 0.0, np.sin(np.pi / 3)]])  # 120 degrees about z: its equivalent 30
+    turned = OBS.get(selector.goal_states(obs, goal), "object_quat")
+    assert turned[0] == pytest.approx([np.cos(np.pi / 12), 0.0, 0.0, np.sin(np.pi / 12)])  # 30 degrees about z
     assert OBS.get(selector.goal_states(obs, goal), "object_pos").tolist() == OBS.get(obs, "object_pos").tolist()
+    # The goal's sign and its symmetric equivalents choose the same skill.
+    flipped = (Rotation.from_quat(goal[0], scalar_first=True) * Rotation.from_rotvec([np.pi / 2, 0, 0])).as_quat(scalar_first=True)
+    equivalents = np.array([-goal[0], [np.cos(np.pi / 12), 0.0, 0.0, np.sin(np.pi / 12)], flipped])
+    for equivalent in equivalents:
+        assert selector.select(obs, equivalent[None]) == pytest.approx(selector.select(obs, goal))
     at_goal = selector.select(obs, OBS.get(obs, "object_quat"))
     assert np.linalg.norm(at_goal) == pytest.approx(1.0)
 
@@ -152,9 +160,9 @@ def test_rollout_refuses_a_world_that_would_reset_mid_run():
 def test_the_policy_phi_snapshot_equals_the_spectrally_normalized_module():
     policy = _policy_with_phi()
     obs = np.random.default_rng(2).normal(size=(5, 42))
-    with torch.no_grad():
+    with torch.no_grad(), one_torch_thread():  # float bits depend on the thread count (eigvalsh, GEMM blocking)
         expected = policy.phi.module(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
-    np.testing.assert_array_equal(policy.phi(obs), expected)
+        np.testing.assert_array_equal(policy.phi(obs), expected)
 
 
 def test_a_loaded_policy_rebuilds_phis_lift_weight_from_its_config(tmp_path):

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from slim_core.tasks.orientation import CUBE_SYMMETRIES, OrientationGoals, orientation_distance, orientation_reached
+from slim_core.tasks.orientation import (CUBE_SYMMETRIES, OrientationGoals, nearest_equivalent_goal, orientation_distance,
+                                         orientation_reached)
 from slim_core.tasks.position import RESTING_Z, PositionGoals, position_reached, validate_goal_positions
 
 
@@ -76,6 +77,21 @@ def test_orientation_distance_is_the_angle_to_the_nearest_equivalent():
     flipped = Rotation.from_matrix(CUBE_SYMMETRIES[5]).as_quat(scalar_first=True)
     q = _axis_angle_quat([0, 0, 1], 45)
     assert np.rad2deg(orientation_distance(flipped, q)) == pytest.approx(45.0)
+
+
+def test_the_nearest_equivalent_goal_is_the_goal_up_to_symmetry_on_the_cubes_side():
+    rng = np.random.default_rng(3)
+    cubes, goals = OrientationGoals().sample(rng, 200), OrientationGoals().sample(rng, 200)
+    nearest = nearest_equivalent_goal(cubes, goals)
+    assert np.allclose(np.linalg.norm(nearest, axis=1), 1.0) and np.all(np.sum(nearest * cubes, axis=1) >= 0)
+    # The same goal up to symmetry, and its plain angle to the cube is the distance up to symmetry.
+    assert np.allclose(orientation_distance(nearest, goals), 0.0, atol=1e-6)
+    plain_angle = 2 * np.arccos(np.clip(np.abs(np.sum(nearest * cubes, axis=1)), 0, 1))
+    assert np.allclose(plain_angle, orientation_distance(cubes, goals), atol=1e-6)
+    # Any equivalent of the goal, either sign, gives the same answer.
+    turned = Rotation.from_quat(goals, scalar_first=True) * Rotation.from_matrix(CUBE_SYMMETRIES[rng.integers(24, size=200)])
+    for equivalent in (turned.as_quat(scalar_first=True), -goals):
+        assert np.allclose(nearest_equivalent_goal(cubes, equivalent), nearest, atol=1e-9)
 
 
 def test_orientation_goals_are_uniform_on_so3_and_no_goal_is_more_than_62_8_degrees_away():

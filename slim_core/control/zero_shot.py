@@ -4,7 +4,8 @@ LSD/METRA's phi is trained so that a skill z moves phi(s) along z, so the skill 
 for a goal is the direction from phi(s) to phi(s_goal): z = normalize(phi(s_goal) - phi(s)).
 slim's phi takes the full 42-D observation (whichever fields it reads, ``skill_input``), so the
 goal is made a full state: s_goal is the current observation with the cube moved to the goal
-position (or turned to the goal orientation).
+position (or turned to the goal orientation: to its symmetric equivalent nearest the cube's, as the
+quaternion on the cube's side, since phi reads quaternions and the task counts any equivalent).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 
 from slim_core.layout import OBS, OBS_DIM
 from slim_core.learning.skills import SKILL_DIM
+from slim_core.tasks.orientation import nearest_equivalent_goal
 
 if TYPE_CHECKING:
     from slim_core.learning.policy import SkillPolicy
@@ -39,8 +41,11 @@ class ZeroShotSelector:
         pass
 
     def goal_states(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        """(N, 42): the observations with the cube's position (or orientation) replaced by the goal."""
+        """(N, 42): the observations with the cube's position (or orientation, its nearest equivalent)
+        replaced by the goal."""
         goal_obs = np.array(obs, dtype=np.float64, copy=True)
+        if self.goal_field == "object_quat":
+            goal = nearest_equivalent_goal(OBS.get(goal_obs, "object_quat"), np.broadcast_to(goal, (len(goal_obs), 4)))
         OBS.get(goal_obs, self.goal_field)[:] = goal
         return goal_obs
 
