@@ -14,7 +14,7 @@ re-execs itself under ``scripts/netns-run`` when needed):
 3. baseline, same pacing and priority: panda_sim + hold_responder, which answers each
    observation at once with no policy and no safety check: one round trip, the floor of (2).
 4. the graph of (2) at normal scheduling priority (``*_normal_priority``): what the priority buys.
-5. unthrottled (lockstep, ``real_time_factor`` 0, normal priority: a busy loop must not hold a
+5. unthrottled (``real_time_factor`` 0: a step as soon as the command arrives; normal priority: a busy loop must not hold a
    shared core at real-time priority): ``sim_realtime_factor`` = simulated / wall time,
    against the bare world stepped in this process with no ROS (``bare_world_realtime_factor``).
 
@@ -43,7 +43,7 @@ def register(bench: argparse._SubParsersAction) -> None:
     parser = bench.add_parser("ros", help="ROS graph: control rate, obs->cmd latency, unthrottled real-time factor")
     add_common(parser)
     parser.add_argument("--seconds", type=float, default=15.0, help="measured seconds per real-time run (default 15)")
-    parser.add_argument("--unthrottled-seconds", type=float, default=8.0, help="measured seconds of the lockstep run (default 8)")
+    parser.add_argument("--unthrottled-seconds", type=float, default=8.0, help="measured seconds of the unthrottled run (default 8)")
     parser.add_argument("--warmup", type=float, default=2.0, help="seconds after start-up before measuring (default 2)")
     parser.add_argument("--realtime-priority", type=int, default=10,
                         help="SCHED_FIFO priority of executor and monitor in runs 1-3, the simulator one above (default 10; 0 = normal)")
@@ -176,7 +176,7 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
     print(f"[4/5] real-time graph, normal priority, {seconds:g} s ...", file=sys.stderr, flush=True)
     normal = _measure(root / "normal_priority", graph_nodes, skill, seconds, warmup)
     print(f"[5/5] unthrottled graph, {unthrottled_seconds:g} s ...", file=sys.stderr, flush=True)
-    lockstep = _measure(root / "unthrottled", graph_nodes, {**skill, "panda_sim": {"real_time_factor": 0.0}},
+    unthrottled = _measure(root / "unthrottled", graph_nodes, {**skill, "panda_sim": {"real_time_factor": 0.0}},
                         unthrottled_seconds, warmup)
     bare = _bare_world_realtime_factor()
     print("monitor decisions on the shipped policy's commands, no ROS ...", file=sys.stderr, flush=True)
@@ -218,12 +218,12 @@ def run(seconds: float = 15.0, unthrottled_seconds: float = 8.0, warmup: float =
         "control_rate_hz_normal_priority": normal["control_rate_hz"],
         "obs_to_cmd_latency_ms_p50_normal_priority": normal["obs_to_cmd_latency_ms_p50"],
         "obs_to_cmd_latency_ms_p90_normal_priority": normal["obs_to_cmd_latency_ms_p90"],
-        "sim_realtime_factor": lockstep["sim_realtime_factor"],
-        "unthrottled_control_rate_hz": lockstep["control_rate_hz"],
-        "unthrottled_latency_ms_p50": lockstep["obs_to_cmd_latency_ms_p50"],
-        "unthrottled_judged_ahead_fraction": lockstep.get("monitor_judged_ahead_fraction"),
+        "sim_realtime_factor": unthrottled["sim_realtime_factor"],
+        "unthrottled_control_rate_hz": unthrottled["control_rate_hz"],
+        "unthrottled_latency_ms_p50": unthrottled["obs_to_cmd_latency_ms_p50"],
+        "unthrottled_judged_ahead_fraction": unthrottled.get("monitor_judged_ahead_fraction"),
         "bare_world_realtime_factor": bare,
-        "sim_realtime_factor_ratio_vs_bare": lockstep["sim_realtime_factor"] / bare,
+        "sim_realtime_factor_ratio_vs_bare": unthrottled["sim_realtime_factor"] / bare,
         **decisions,
         "rate_target_met": abs(rate - requested) <= TARGET_RATE_TOLERANCE * requested,
         "latency_target_met": realtime["obs_to_cmd_latency_ms_p90"] < TARGET_LATENCY_P90_MS,
