@@ -54,6 +54,22 @@ def test_an_hrl_decision_runs_k_skill_steps_and_the_episode_ends_on_the_time_lim
         GoalTask(downstream_config("position", default_policy_path(), **TINY, steps_per_selection=3, episode_steps=10), seed=0, threads=1)
 
 
+def test_an_episode_that_ends_within_a_decision_starts_the_next_one_afresh_at_the_decision_boundary():
+    config = downstream_config("position", default_policy_path(), **TINY, steps_per_selection=5, episode_steps=10)
+    task = GoalTask(config, seed=2, threads=1)
+    poses = task.world.object_poses()[:1].copy()
+    poses[0, 0, :3] = [0.5, 0.0, -0.5]  # world 0: the cube below the table, off it at the first step
+    task.world.set_object_poses(np.array([0]), poses)
+    first = task.step(np.random.default_rng(0).normal(size=(4, 6)))
+    assert first.object_off_table.tolist() == [True, False, False, False] and first.states.tolist() == [1, 5, 5, 5]
+    np.testing.assert_array_equal(task.obs[0], task.world.observe()[0])  # a fresh episode, not 4 steps into one
+    # The new episode lasts two whole decisions: the time limit falls on a decision's end.
+    for _ in range(2):
+        step = task.step(np.random.default_rng(1).normal(size=(4, 6)))
+        assert step.states[0] == 5
+    assert step.truncated[0]
+
+
 def test_cli_train_hrl_eval_hrl_and_the_hrl_selector_plug_in(tmp_path, capsys):
     run = tmp_path / "hrl"
     sets = [f"--set={k}={v}" for k, v in TINY.items()]

@@ -140,6 +140,7 @@ class GoalTask:
         if self.skills is not None:
             z = action / np.maximum(np.linalg.norm(action, axis=1, keepdims=True), 1e-8)
         for _ in range(self.steps_per_decision):
+            ended_before = ended.copy()  # ended at an earlier step: this one runs in the next episode
             low_level = self.skills.act(obs, z) if self.skills is not None else action
             result = self.world.step(low_level)
             live = ~ended  # steps after an early end belong to a new episode, not to this decision
@@ -155,8 +156,10 @@ class GoalTask:
         truncated = ended & ~terminated
         reward = task_reward(before, after, reached, self.threshold, self.config.success_bonus)
         final_condition = goal_condition(self.task, final_obs, self.goals)
-        # A reached goal ends the episode here (the world does not know goals): reset those worlds.
-        restart = np.flatnonzero(reached & ~ended)
+        # A reached goal ends the episode here (the world does not know goals): reset those worlds. So
+        # are worlds whose episode ended before the decision's last step (a cube off the table): the
+        # skill ran on into the next episode, which must start at rest, in step with the decisions.
+        restart = np.flatnonzero((reached & ~ended) | ended_before)
         if restart.size:
             self.world.reset_envs(restart)
             obs = obs.copy()
