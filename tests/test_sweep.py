@@ -164,3 +164,23 @@ def test_a_sweep_on_ray_trains_evaluates_reports_skips_and_resumes(tmp_path, cap
     assert longer["env_steps"] == 1024 and longer["budget_steps"] == 1024
     with open(out / "slim-seed0" / "metrics.csv", newline="") as f:
         assert [int(float(row["env_steps"])) for row in csv.DictReader(f)] == [512, 1024]
+
+
+def test_coverage_safety_violins_keep_each_variants_colour_in_both_panels():
+    import numpy as np
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_rgba
+
+    from slim_core.learning.curves import coverage_safety_figure
+
+    # "a" is all safe (dots only in the safety panel): "b" must still be b's colour there.
+    values = {"a": {"coverage": [10, 14], "safety_ratio": [1.0, 1.0]},
+              "b": {"coverage": [20, 30], "safety_ratio": [0.4, 0.6]}}
+    fig = coverage_safety_figure(values)
+    colours = []
+    for ax in fig.axes:
+        bodies = [c for c in ax.collections if isinstance(c, PolyCollection)]  # the violins' bodies
+        colours.append({round(float(np.mean(b.get_paths()[0].vertices[:, 0]))): to_rgba(b.get_facecolor()[0], 1.0) for b in bodies})
+    coverage, safety = colours
+    assert set(coverage) == {1, 2} and set(safety) == {2}
+    assert safety[2] == coverage[2] == to_rgba("C1")

@@ -127,9 +127,15 @@ def plot_downstream(groups: dict[str, list[str | Path]], baselines: dict[str, fl
 
 
 def plot_coverage_safety(values: dict[str, dict[str, list[float]]], out: str | Path, title: str = "") -> Path:
-    """The paper's Fig. "Coverage and Safety": per variant, a violin of its coverage values and one
-    of its safety ratios (``values[variant]["coverage"]``, ``["safety_ratio"]``), each value a dot.
-    A variant whose values are all equal gets dots only (a kernel density of one value is undefined)."""
+    """The paper's Fig. "Coverage and Safety" (``coverage_safety_figure``) as a PNG."""
+    return save_figure(coverage_safety_figure(values, title), out)
+
+
+def coverage_safety_figure(values: dict[str, dict[str, list[float]]], title: str = ""):
+    """Per variant, a violin of its coverage values and one of its safety ratios
+    (``values[variant]["coverage"]``, ``["safety_ratio"]``), each value a dot, one colour per variant
+    in both panels. A variant whose values are all equal gets dots only (a kernel density of one
+    value is undefined)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -143,7 +149,11 @@ def plot_coverage_safety(values: dict[str, dict[str, list[float]]], out: str | P
         for x, name in enumerate(names, start=1):
             data = np.asarray(values[name][key], dtype=float)
             if np.ptp(data) > 0:
+                # The variant's own colour: matplotlib's cycle would skip the variants drawn as dots only.
                 parts = ax.violinplot(data, positions=[x], showmeans=True, widths=0.8)
+                for part, artist in parts.items():
+                    for item in artist if part == "bodies" else [artist]:
+                        item.set_color(f"C{(x - 1) % 10}")
                 for body in parts["bodies"]:
                     body.set_alpha(0.35)
             ax.scatter(x + jitter.uniform(-0.08, 0.08, len(data)), data, s=12, color="black", zorder=3)
@@ -151,7 +161,7 @@ def plot_coverage_safety(values: dict[str, dict[str, list[float]]], out: str | P
         ax.set(title=panel_title, ylabel=ylabel, xlim=(0.4, len(names) + 0.6))
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(title or "Coverage and Safety", fontsize=10)
-    return save_figure(fig, out)
+    return fig
 
 
 def save_figure(fig, out: str | Path, dpi: int = 120) -> Path:
