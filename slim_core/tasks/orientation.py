@@ -48,15 +48,16 @@ def validate_goal_quaternions(goals: np.ndarray) -> np.ndarray:
     return goals / norm
 
 
-def _symmetry_traces(object_quats: np.ndarray, goal_quats: np.ndarray) -> np.ndarray:
+def _symmetry_traces(object_mats: np.ndarray, goal_mats: np.ndarray) -> np.ndarray:
     """(..., 24) trace(G^T R S) for every symmetry S: 1 + 2 cos(angle from R to G S^T)."""
-    relative = np.swapaxes(quat_to_mat(goal_quats), -1, -2) @ quat_to_mat(object_quats)  # G^T R
+    relative = np.swapaxes(goal_mats, -1, -2) @ object_mats  # G^T R
     return np.einsum("...ij,sji->...s", relative, CUBE_SYMMETRIES)  # sum_ij (G^T R)_ij S_ji
 
 
 def orientation_distance(object_quats: np.ndarray, goal_quats: np.ndarray) -> np.ndarray:
     """(...,) angle (rad) from cube orientations (..., 4) to the nearest symmetric equivalent of the goals (..., 4)."""
-    cos = np.clip((_symmetry_traces(object_quats, goal_quats).max(axis=-1) - 1.0) / 2.0, -1.0, 1.0)
+    traces = _symmetry_traces(quat_to_mat(object_quats), quat_to_mat(goal_quats))
+    cos = np.clip((traces.max(axis=-1) - 1.0) / 2.0, -1.0, 1.0)
     return np.arccos(cos)
 
 
@@ -64,8 +65,9 @@ def nearest_equivalent_goal(object_quats: np.ndarray, goal_quats: np.ndarray) ->
     """(..., 4) the goal's symmetric equivalent nearest each cube orientation, G S^T with the S that
     ``orientation_distance`` finds, as the quaternion on the cube's side (q . q_cube >= 0): the goal
     a controller that compares quaternions should head for (q and -q are one rotation)."""
-    best = _symmetry_traces(object_quats, goal_quats).argmax(axis=-1)
-    goal = quat_to_mat(goal_quats) @ np.swapaxes(CUBE_SYMMETRIES[best], -1, -2)
+    goal_mats = quat_to_mat(goal_quats)
+    best = _symmetry_traces(quat_to_mat(object_quats), goal_mats).argmax(axis=-1)
+    goal = goal_mats @ np.swapaxes(CUBE_SYMMETRIES[best], -1, -2)
     quats = mat_to_quat(goal)
     side = np.sign(np.sum(quats * np.asarray(object_quats, dtype=np.float64), axis=-1, keepdims=True))
     return quats * np.where(side < 0, -1.0, 1.0)
