@@ -97,6 +97,21 @@ GRIPPER_STATE = VectorLayout((("finger_pos", 2), ("finger_vel", 2), ("finger_set
 finger's position and velocity (left, right; m and m/s, summing to the observed opening and its
 rate) and the finger servos' set point (m per finger)."""
 
+CUBE_STATE = VectorLayout((("object_pos", 3), ("object_quat", 4), ("object_linvel", 3), ("object_angvel", 3)))
+"""The observation's fields that describe its cube (same names and units), for one cube: what
+panda_sim sends of every cube of a world with several, so that a node can observe the state with
+any of them as the object (``showing_cube``)."""
+
+
+def showing_cube(obs: np.ndarray, cube_state: np.ndarray) -> np.ndarray:
+    """A copy of the observation (..., 42) with another cube's (..., 13) ``CUBE_STATE`` as its
+    object: what the world observes once that cube is the active one (``set_active_object``)."""
+    obs = np.array(obs, dtype=np.float64)
+    for name in CUBE_STATE.names:
+        OBS.get(obs, name)[:] = CUBE_STATE.get(cube_state, name)
+    return obs
+
+
 ACTION = VectorLayout((("arm_pos", 3), ("arm_rot", 3), ("gripper", 1)))
 ACTION_DIM = ACTION.dim  # 7
 ARM = slice(ACTION["arm_pos"].start, ACTION["arm_rot"].stop)

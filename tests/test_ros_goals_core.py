@@ -253,6 +253,21 @@ def test_the_simulator_starts_where_a_plain_world_of_the_same_seed_starts():
     np.testing.assert_array_equal(OBS.get(loop.obs, "object_pos"), plain.object_poses()[0, 0, :3])
 
 
+def test_at_a_handover_the_planner_reports_the_cube_judged_and_the_next_steps_apart():
+    loop = PlannerLoop(PlannerConfig(steps_per_point=5))
+    cubes = np.array([[0.45, 0.1, 0.025], [0.5, -0.1, 0.025]])
+    loop.arrange(np.array([[0.6, 0.0, 0.025], [0.6, 0.0, 0.075]]), cubes)
+    first = loop.active_cube
+    while loop.active_cube == first and loop.state == ACTIVE:  # carry the first cube along its path
+        moved = cubes.copy()
+        moved[first] = loop.goal
+        loop.step(moved)
+    status = loop.status()
+    assert status["active_cube"] != first and status["pursued_cube"] == first  # its last point was judged on it
+    loop.step(moved)
+    assert loop.status()["pursued_cube"] == loop.status()["active_cube"] != first
+
+
 def test_arrangement_metrics_of_a_plan_find_each_cubes_slot_as_its_last_point():
     from slim_core.recording.analyze import RunArrays, arrangement_metrics_of_plan
 

@@ -1,6 +1,7 @@
 """Deterministic lockstep with real rclpy: panda_sim waits for the answer to its state, and a
 five-point Path sent through `slim ros send` (by `slim ros follow`) is followed step for step as
-`slim eval trajectories --safety-monitor` follows it on the same seed and policy."""
+`slim eval trajectories --safety-monitor` follows it on the same seed and policy; so is an
+arrangement of three cubes, across the handovers from one cube to the next."""
 
 from __future__ import annotations
 
@@ -24,17 +25,35 @@ STEPS_PER_POINT = 10
 SEED = 0
 
 
-def _rollout():
+def _rollout(name: str = "straight"):
     from slim_core.control import make_selector
-    from slim_core.control.table1 import Table1Config, evaluate_trajectory_rows
+    from slim_core.control.table1 import Table1Config, evaluate_arrangement_rows, evaluate_trajectory_rows
     from slim_core.learning.policy import SkillPolicy
+    from slim_core.tasks.arrangements import ARRANGEMENT_NAMES
     from slim_core.tasks.trajectories import get_trajectory
 
     policy = SkillPolicy.load(POLICY)  # phi baked on one thread whatever torch's count (SkillEmbedding)
+    selector = make_selector("zero_shot", policy, task="position")
+    arrangement = name in ARRANGEMENT_NAMES
     config = Table1Config(runs=1, steps_per_point=STEPS_PER_POINT, safety_monitor=True, seed=SEED, threads=1,
-                          trajectories=("straight",), arrangements=())
-    [row] = evaluate_trajectory_rows(policy, make_selector("zero_shot", policy, task="position"), config, [get_trajectory("straight")], progress=False)
+                          trajectories=() if arrangement else (name,), arrangements=(name,) if arrangement else ())
+    if arrangement:
+        [row] = evaluate_arrangement_rows(policy, selector, config, (name,), progress=False)
+    else:
+        [row] = evaluate_trajectory_rows(policy, selector, config, [get_trajectory(name)], progress=False)
     return row
+
+
+def _follow(name: str, tmp_path):
+    """`slim ros follow NAME` in lockstep, recorded: its JSON line and the bag."""
+    bag = tmp_path / "bag"
+    followed = subprocess.run(
+        [sys.executable, "-m", "slim_core.cli", "ros", "follow", name, "--json", "--policy", str(POLICY), "--seed", str(SEED),
+         "--steps-per-point", str(STEPS_PER_POINT), "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert followed.returncode == 0, followed.stderr[-3000:]
+    return json.loads(followed.stdout.strip().splitlines()[-1]), bag
 
 
 def test_a_lockstep_simulator_waits_for_the_command_stamped_with_its_state_and_republishes_it():
@@ -72,14 +91,7 @@ def test_a_lockstep_simulator_waits_for_the_command_stamped_with_its_state_and_r
 
 
 def test_slim_ros_follow_in_lockstep_is_slim_eval_trajectories_with_the_monitor(tmp_path):
-    bag = tmp_path / "bag"
-    followed = subprocess.run(
-        [sys.executable, "-m", "slim_core.cli", "ros", "follow", "straight", "--json", "--policy", str(POLICY), "--seed", str(SEED),
-         "--steps-per-point", str(STEPS_PER_POINT), "--record", str(bag), "--log-dir", str(tmp_path / "logs")],
-        capture_output=True, text=True, timeout=300,
-    )
-    assert followed.returncode == 0, followed.stderr[-3000:]
-    graph = json.loads(followed.stdout.strip().splitlines()[-1])
+    graph, bag = _follow("straight", tmp_path)
     row = _rollout()
     steps = row.rollout.steps(0)
     run = plan_arrays_from_bag(BagReader(bag), plan=1)
@@ -102,3 +114,26 @@ def test_slim_ros_follow_in_lockstep_is_slim_eval_trajectories_with_the_monitor(
     # Most commands came as the monitor had predicted while the world stepped: judged before they arrived
     # (the first, each new skill and each one after a clamp are judged on arrival).
     assert sum(v["judged_ahead"] == "true" for v in values) >= 0.75 * len(values)
+
+
+def test_an_arrangement_in_lockstep_hands_over_between_cubes_as_the_plain_rollout(tmp_path):
+    """At a handover the planner switches cube on judging state t, which panda_sim sent showing the
+    previous cube: the controller and the executor answer t with the new cube as the object (from
+    the cubes' states in the observation message), as the plain rollout observes again."""
+    graph, bag = _follow("line", tmp_path)
+    row = _rollout("line")
+    steps = row.rollout.steps(0)
+    run = plan_arrays_from_bag(BagReader(bag), plan=1)
+    handovers = np.flatnonzero(np.diff(row.rollout.active_object[0, steps])) + 1
+    assert len(handovers) >= 1, "the budget must reach the second cube"
+    assert graph["steps"] == len(steps) == len(run.object_positions)
+    np.testing.assert_array_equal(run.waypoints, row.waypoints[0])
+    np.testing.assert_array_equal(run.active_object, row.rollout.active_object[0, steps])
+    np.testing.assert_array_equal(run.waypoint_index, row.rollout.goal_index[0, steps])
+    np.testing.assert_allclose(run.object_positions, row.rollout.active_positions[0, steps], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(run.final_cubes, row.rollout.object_positions[0, steps[-1]], rtol=0, atol=1e-9)
+    for key in ("overall_success", "max_distance", "points_success"):
+        assert graph[f"arrangement/{key}"] == row.runs[0][key], key
+    values = [{v.key: v.value for v in s.values} for _, msg in BagReader(bag).decoded(rec.SAFETY) for s in msg.status
+              if s.name == "safety_monitor/decision"]
+    assert [v["decision"] for v in values] == list(row.rollout.monitor_decisions[0, steps])

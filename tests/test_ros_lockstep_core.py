@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from slim_core.runtime.controller_loop import ControllerLoop
 from slim_core.runtime.goals import Goal
-from slim_core.runtime.lockstep import Turns
+from slim_core.runtime.lockstep import Turns, observation_showing
+from slim_core.layout import OBS
 from test_ros_goals_core import IDENTITY, POINTS, ConstantSelector, observation
 
 
@@ -61,3 +63,17 @@ def test_the_lockstep_controller_chooses_for_a_new_goal_on_the_observation_itsel
     # The planner moved on after judging this state: one choice for the new goal, none for the old one.
     [z] = loop.turn(at_first, True, [Goal(POINTS[1], np.array(IDENTITY))])
     assert selector.calls == 3 and np.array_equal(z, np.eye(6)[3]) and loop.goal.position.tolist() == POINTS[1].tolist()
+
+
+def test_a_turn_observes_its_state_with_the_cube_the_verdict_names():
+    obs = observation(POINTS[0])
+    cubes = np.arange(2 * 13, dtype=float).reshape(2, 13)  # two cubes' CUBE_STATE
+    shown = observation_showing((obs, cubes), 1)
+    np.testing.assert_array_equal(OBS.get(shown, "object_pos"), [13.0, 14.0, 15.0])
+    np.testing.assert_array_equal(OBS.get(shown, "object_angvel"), [23.0, 24.0, 25.0])
+    np.testing.assert_array_equal(OBS.get(shown, "ee_pos"), OBS.get(obs, "ee_pos"))  # the rest as observed
+    np.testing.assert_array_equal(obs, observation(POINTS[0]))  # a copy: the stored observation is unchanged
+    assert observation_showing((obs, None), 1) is obs  # one cube: the observation as sent
+    assert observation_showing((obs, cubes), None) is obs  # no cube named (no planner upstream)
+    with pytest.raises(ValueError, match="names cube 2, the observation has 2"):
+        observation_showing((obs, cubes), 2)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from slim_core.layout import ACTION, OBS
+from slim_core.layout import ACTION, CUBE_STATE, OBS, showing_cube
 from slim_core.recording import topics as rec
 from slim_core.recording import messages
 from slim_core.recording.messages import action_to_command
@@ -93,6 +93,36 @@ def test_an_observation_message_is_read_by_its_names():
     with pytest.raises(InvalidMessage, match="names 9 values, expected the 42 of slim's layout"):
         observation_values(ARM_JOINTS + FINGER_JOINTS, np.zeros(9))  # a /joint_states message is not an observation
     assert observation_parts(msg["name"], msg["position"])[1] is None
+
+
+def test_a_world_of_several_cubes_observes_any_of_them_from_the_cube_states_it_sends():
+    """Every cube's state in the observation message: a node builds the observation the world would
+    report with another active cube, exactly (the lockstep handover)."""
+    world = PandaWorld(WorldConfig(n_cubes=3), n_envs=2, seed=3)
+    world.reset()
+    poses = world.object_poses()
+    poses[:, 1, :3] += [0.0, 0.0, 0.2]  # cube 1 dropped from 20 cm: it falls, so velocities are compared too
+    world.set_object_poses(np.arange(2), poses)
+    for _ in range(4):
+        world.step(np.zeros((2, 7)))
+    obs, states = world.observe(), world.object_states()
+    assert np.abs(states[:, 1, CUBE_STATE["object_linvel"]]).max() > 0.1
+    msg = messages.observation(NOW, obs[0], world.gripper_state()[0], states[0])
+    assert msg["name"][47] == "cube0/object_pos[0]" and msg["name"][-1] == "cube2/object_angvel[2]"
+    sent, gripper, cubes = observation_parts(msg["name"], msg["position"])
+    np.testing.assert_array_equal(sent, obs[0])
+    np.testing.assert_array_equal(cubes, states[0])
+    for k in range(3):
+        world.set_active_object(k)
+        np.testing.assert_array_equal(showing_cube(obs, states[:, k]), world.observe())
+    with pytest.raises(InvalidMessage, match="and 13 more per cube"):
+        observation_parts(msg["name"][:-1], msg["position"][:-1])
+    renamed = list(msg["name"])
+    renamed[60] = "cube9/object_pos[0]"
+    with pytest.raises(InvalidMessage, match=r"value 60 is named 'cube9/object_pos\[0\]', expected 'cube1/object_pos\[0\]'"):
+        observation_parts(renamed, msg["position"])
+    with pytest.raises(ValueError, match="follow the gripper state"):
+        messages.observation(NOW, obs[0], None, states[0])
 
 
 def test_panda_sims_observation_carries_the_gripper_state_after_its_42_values():

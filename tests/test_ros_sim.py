@@ -12,10 +12,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, Joy
 from std_msgs.msg import Int64
 
-from slim_core.layout import GRIPPER_STATE, OBS
+from slim_core.layout import CUBE_STATE, GRIPPER_STATE, OBS
 from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.sim_loop import SIM_CLOCK_START_NS
+from slim_core.runtime.validation import observation_parts
 from slim_core.world.world import PandaWorld, WorldConfig
 from slim_ros.plumbing import qos, stamp_ns, to_msg
 from ros_support import start_graph
@@ -56,7 +57,14 @@ def test_clock_advances_one_control_period_per_step(graph):
     # The observation too, named by slim's layout: its stamp is the simulated time of its state.
     observations = [o for o in graph.probe.observations if stamp_ns(o.header.stamp) <= ticks[-1]]
     assert observations and all(stamp_ns(o.header.stamp) in clock_set for o in observations)
-    assert all(tuple(o.name) == OBS.element_names + GRIPPER_STATE.element_names for o in observations)  # + the gripper state
+    # + the gripper state, then (three cubes) every cube's state: poses as on /slim/object_poses at the same stamp
+    assert all(tuple(o.name) == OBS.element_names + GRIPPER_STATE.element_names + m.cube_state_names(3) for o in observations)
+    poses = {stamp_ns(p.header.stamp): np.array([m.pose_to_array(q) for q in p.poses]) for p in graph.cubes}
+    paired = [o for o in observations if stamp_ns(o.header.stamp) in poses]
+    assert paired
+    for o in paired:
+        cubes = observation_parts(o.name, o.position)[2]
+        np.testing.assert_array_equal(cubes[:, CUBE_STATE["object_pos"].start:CUBE_STATE["object_quat"].stop], poses[stamp_ns(o.header.stamp)])
 
 
 def test_reset_with_a_seed_reproduces_that_world(graph):

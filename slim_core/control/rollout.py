@@ -157,6 +157,7 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
     active = source.active_object.copy()
     world.set_active_object(active)
     obs = world.observe()
+    observed = obs  # what the monitor judges: the state as the world reported it (see the handover below)
     selector.reset(n)
     z = np.zeros((n, 6))
     since_selection = np.full(n, steps_per_selection)  # choose for every world before the first step
@@ -177,7 +178,7 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         actions = policy.act(obs, z, deterministic=deterministic)
         gripper = world.gripper_state() if monitors else None
         for i, monitor in enumerate(monitors):
-            monitor.observe(obs[i], gripper[i])
+            monitor.observe(observed[i], gripper[i])
             decision = monitor.decide(actions[i])
             # As the graph sends it: sensor_msgs/Joy axes are float32 (the policy's actions already are).
             actions[i], record.monitor_decisions[i, t] = decision.action.astype(np.float32), decision.kind
@@ -191,8 +192,11 @@ def _rollout(world, policy, selector, source, max_steps, steps_per_selection, de
         record.object_positions[:, t], record.object_quats[:, t] = poses[..., :3], poses[..., 3:]
         record.unsafe[:, t] = result.unsafe
         source.update(poses[..., :3])
-        obs = result.obs
+        obs = observed = result.obs
         if np.any(source.active_object != active):
+            # A handover: the skill is chosen and acted on with the new cube as the observation's object;
+            # the monitor judges the state as reported, the previous cube (just placed, at the gripper) in its twin.
+            # So does the ROS graph: its simulator published state t before the planner switched cube on it.
             active = source.active_object.copy()
             world.set_active_object(active)
             obs = world.observe()

@@ -107,7 +107,9 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
     for _, msg in bag.decoded(T.PLANNER_STATUS):
         values = {v.key: v.value for status in msg.status for v in status.values}
         if values.get("pursued", "None") != "None":
-            steps.append((messages.stamp_to_ns(msg.header.stamp), int(values["plan"]), int(values["pursued"]), int(values["active_cube"])))
+            # pursued_cube: the cube of that step (bags before 2026-12-22 have only active_cube, the next step's)
+            cube = values.get("pursued_cube", values["active_cube"])
+            steps.append((messages.stamp_to_ns(msg.header.stamp), int(values["plan"]), int(values["pursued"]), int(cube)))
     if not steps:
         raise BagError(f"{bag.mcap_path}: {T.PLANNER_STATUS} shows no step of an active plan")
     plan = steps[-1][1] if plan is None else plan

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from slim_core.layout import ACTION, ARM, GRIPPER, GRIPPER_STATE, OBS
+from slim_core.layout import ACTION, ARM, CUBE_STATE, GRIPPER, GRIPPER_STATE, OBS
 from slim_core.recording.topics import WORLD_FRAME
 
 Msg = dict[str, Any]
@@ -101,14 +101,28 @@ def array_layout(fields: tuple[tuple[str, int], ...]) -> dict[str, Any]:
     return {"layout": {"dim": dims, "data_offset": 0}, "size": sum(size for _, size in fields)}
 
 
-def observation(stamp_ns: int, obs: np.ndarray, gripper: np.ndarray | None = None) -> Msg:
+def observation(stamp_ns: int, obs: np.ndarray, gripper: np.ndarray | None = None, cubes: np.ndarray | None = None) -> Msg:
     """The 42-D observation as a sensor_msgs/JointState, for its header: stamped with the time of
     the state, ``name`` = ``OBS.element_names``, ``position`` = the values, no velocity or effort;
     with the (5,) ``gripper`` state (what the safety monitor's twin needs and the observation
-    lacks), its ``GRIPPER_STATE.element_names`` and values follow."""
+    lacks), its ``GRIPPER_STATE.element_names`` and values follow; with ``cubes`` (C, 13), after
+    them every cube's ``CUBE_STATE`` (``cube_state_names``), so that a node can observe the state
+    with any cube as its object (``slim_core.layout.showing_cube``)."""
     if gripper is None:
+        if cubes is not None:
+            raise ValueError("cube states follow the gripper state: send both")
         return joint_state(stamp_ns, OBS.element_names, obs, _NO_VALUES)
-    return joint_state(stamp_ns, OBS.element_names + GRIPPER_STATE.element_names, np.concatenate([obs, gripper]), _NO_VALUES)
+    if cubes is None:
+        return joint_state(stamp_ns, OBS.element_names + GRIPPER_STATE.element_names, np.concatenate([obs, gripper]), _NO_VALUES)
+    cubes = np.asarray(cubes, dtype=np.float64)
+    names = OBS.element_names + GRIPPER_STATE.element_names + cube_state_names(len(cubes))
+    return joint_state(stamp_ns, names, np.concatenate([obs, gripper, cubes.reshape(-1)]), _NO_VALUES)
+
+
+@cache
+def cube_state_names(n_cubes: int) -> tuple[str, ...]:
+    """``cube0/object_pos[0]`` ... ``cube{C-1}/object_angvel[2]``: the observation message's names of every cube's state."""
+    return tuple(f"cube{k}/{name}" for k in range(n_cubes) for name in CUBE_STATE.element_names)
 
 
 # The arm command is a sensor_msgs/Joy (it needs a header: stamp and frame) in every bag and

@@ -86,7 +86,9 @@ TOPICS: dict[str, Topic] = {
               "42-D observation s, stamped with the time of the state: name = the slim_core.layout.OBS "
               "element names (joint_pos[0] ... ee_angvel[2]), position = the values; from panda_sim "
               "followed by the gripper state the safety monitor's twin starts from (GRIPPER_STATE: "
-              "finger_pos[0..1], finger_vel[0..1], finger_setpoint[0])"),
+              "finger_pos[0..1], finger_vel[0..1], finger_setpoint[0]) and, in a world of several cubes, every "
+              "cube's CUBE_STATE (cube0/object_pos[0] ... cube{C-1}/object_angvel[2]), from which the lockstep "
+              "nodes observe a state with the cube the planner's verdict names"),
         Topic(SKILL, "std_msgs/msg/Float64MultiArray", _INPUT, "on change", "hrl_controller / user / demo",
               "6-D skill vector z; an empty one stops the executor (the arm holds)"),
         Topic(ARM_COMMAND, COMMAND_TYPE, _STREAM, "control rate", "safety_monitor",
@@ -126,10 +128,11 @@ RUNTIME_TOPICS: dict[str, Topic] = {
               "the plan the planner accepted, point by point (for an arrangement: every cube's path, in order)"),
         Topic(PLANNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "waypoint_planner",
               "state (idle, active, reached, failed), current waypoint, points reached, missed points, max distance, "
-              "goals published; stamped with the cube poses judged"),
+              "goals published, the point and cube judged (pursued, pursued_cube) and the next step's cube "
+              "(active_cube); stamped with the cube poses judged"),
         Topic(CONTROLLER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "hrl_controller",
-              "state (idle, active, reached, failed), distance to the goal, current skill z, skills published; "
-              "stamped with the observation answered"),
+              "state (idle, active, reached, failed), distance to the goal, current skill z, skills published "
+              "(lockstep: and the cube it observed the state with, active_cube); stamped with the observation answered"),
     )
 }
 MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in (*TOPICS.values(), *RUNTIME_TOPICS.values())}))

@@ -13,7 +13,9 @@ the order is explicit, one verdict per state along the chain:
                      skill that verdict counts: the command request is stamped t
   safety_monitor     judges the request stamped t against observation t
 
-A verdict may come again for a state already answered (a plan that starts while the world waits
+The controller and the executor observe t with the cube the verdict names as the object
+(``observation_showing``): at an arrangement's handover the next cube, while state t was published
+showing the previous one. A verdict may come again for a state already answered (a plan that starts while the world waits
 is announced with the planner's last state): its messages are handed out, the state is not
 stepped twice. ``Turns`` is that bookkeeping for one node; the nodes only feed it.
 """
@@ -27,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from slim_core.layout import showing_cube
+
 
 @dataclass(frozen=True)
 class Turn:
@@ -34,8 +38,9 @@ class Turn:
 
     stamp: int
     """the state it is about."""
-    observation: np.ndarray
-    """that state's observation (42,)."""
+    observation: Any
+    """what the node observed of that state (the controller and the executor: its (42,) observation
+    and the cubes' states, for ``observation_showing``)."""
     first: bool
     """the first turn at this state (the node has not answered it yet)."""
     messages: list[Any]
@@ -48,15 +53,15 @@ class Turns:
     """Observations by stamp, counted messages in order, and the upstream's verdicts (stamp, count)."""
 
     def __init__(self) -> None:
-        self._observations: dict[int, np.ndarray] = {}
+        self._observations: dict[int, Any] = {}
         self._verdicts: deque[tuple[int, int, Any]] = deque()
         self._messages: deque[Any] = deque()
         self._received = 0
         self._handed = 0
-        self.current: tuple[int, np.ndarray] | None = None
+        self.current: tuple[int, Any] | None = None
         """the latest state a turn was taken at (stamp, observation)."""
 
-    def observe(self, stamp: int, observation: np.ndarray) -> None:
+    def observe(self, stamp: int, observation: Any) -> None:
         """An observation; one at or before the current state (a republished state) changes nothing."""
         if self.current is None or stamp > self.current[0]:
             self._observations[stamp] = observation
@@ -86,3 +91,17 @@ class Turns:
             messages = [self._messages.popleft() for _ in range(due)]
             self._handed += due
             yield Turn(self.current[0], self.current[1], first, messages, verdict)
+
+
+def observation_showing(observed: tuple[np.ndarray, np.ndarray | None], cube: int | None) -> np.ndarray:
+    """A turn's (42,) observation with the cube its verdict names as the object. At an arrangement's
+    handover the planner switches cube on judging state t, which the simulator sent showing the
+    previous cube; the nodes answering t then observe it with the new one, as the plain rollout
+    observes again after the switch. ``observed``: the observation and the (C, 13) states of every
+    cube (None in a world of one: then, or with no cube named, the observation as sent)."""
+    obs, cubes = observed
+    if cubes is None or cube is None:
+        return obs
+    if not 0 <= cube < len(cubes):
+        raise ValueError(f"the verdict names cube {cube}, the observation has {len(cubes)}")
+    return showing_cube(obs, cubes[cube])

@@ -35,6 +35,8 @@ class PlannerLoop:
         """counts the plans started, so a recording tells a preempted plan from the next."""
         self.pursued: int | None = None
         """the point judged at the last step (None when that step was not part of an active plan)."""
+        self.pursued_cube: int | None = None
+        """the cube moved toward that point (``active_cube`` is the next step's: a handover switches it)."""
         self.episode: int | None = None
         """the simulator's episode counter as last heard (None before the first)."""
 
@@ -53,7 +55,7 @@ class PlannerLoop:
     def _start(self, planner: WaypointPlanner, reason: str) -> None:
         self.planner, self.state, self.reason = planner, ACTIVE, reason
         self.plan_id += 1
-        self.pursued = None
+        self.pursued = self.pursued_cube = None
         self.active_cube = int(planner.active_object[0])
 
     def choose_cube(self, index: int, n_cubes: int | None = None) -> None:
@@ -66,7 +68,7 @@ class PlannerLoop:
         self.active_cube = int(index)
 
     def cancel(self, reason: str = "cancelled") -> None:
-        self.planner, self.state, self.reason, self.pursued = None, IDLE, reason, None
+        self.planner, self.state, self.reason, self.pursued, self.pursued_cube = None, IDLE, reason, None, None
 
     def world_episode(self, episode: int) -> None:
         """The simulator's episode counter. A change means the world was reset (on its own or
@@ -85,10 +87,10 @@ class PlannerLoop:
         if cube_positions.ndim != 2 or cube_positions.shape[1] != 3 or len(cube_positions) < needed:
             count = len(cube_positions) if cube_positions.ndim else 0
             raise ValueError(f"{count} cube poses, expected at least {needed}" + (" (the plan's cubes)" if self.state == ACTIVE else ""))
-        self.pursued = None  # a step after the plan ended is judged by nobody
+        self.pursued = self.pursued_cube = None  # a step after the plan ended is judged by nobody
         if self.state != ACTIVE:
             return
-        self.pursued = int(self.planner.goal_index[0])
+        self.pursued, self.pursued_cube = int(self.planner.goal_index[0]), self.active_cube
         self.planner.update(cube_positions[None])
         if bool(self.planner.finished[0]):
             missed = self.planner.progress()["missed_points"]
@@ -117,5 +119,5 @@ class PlannerLoop:
         if self.planner is not None:
             progress = self.planner.progress()
             progress.pop("state")  # the planner's running/done/stopped is this loop's state
-            status.update(progress, pursued=self.pursued)
+            status.update(progress, pursued=self.pursued, pursued_cube=self.pursued_cube)
         return status

@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from slim_core.layout import ARM_DIM, GRIPPER_STATE, OBS, OBS_DIM, SKILL_DIM
-from slim_core.recording.messages import command_to_action
+from slim_core.layout import ARM_DIM, CUBE_STATE, GRIPPER_STATE, OBS, OBS_DIM, SKILL_DIM
+from slim_core.recording.messages import command_to_action, cube_state_names
 # Joy axes are float32: 1.0 survives exactly, but values computed in float64 and rounded
 # may land a few ulps above 1.
 _RANGE_TOLERANCE = 1e-6
@@ -198,30 +198,34 @@ def validate_observation(values) -> np.ndarray:
 
 def observation_values(names, values) -> np.ndarray:
     """An observation message's ``name`` and ``position`` (``messages.observation``) -> (42,) float64
-    (``observation_parts`` without the gripper state)."""
+    (``observation_parts``' observation alone)."""
     return observation_parts(names, values)[0]
 
 
 _WITH_GRIPPER = OBS.element_names + GRIPPER_STATE.element_names
 
 
-def observation_parts(names, values) -> tuple[np.ndarray, np.ndarray | None]:
-    """An observation message's ``name`` and ``position`` -> the (42,) observation and the (5,)
-    gripper state (``slim_core.layout.GRIPPER_STATE``) that panda_sim sends after it, or None when
-    the message carries none (a plain-Python recording, another robot).
+def observation_parts(names, values) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """An observation message's ``name`` and ``position`` -> the (42,) observation, the (5,)
+    gripper state (``slim_core.layout.GRIPPER_STATE``) that panda_sim sends after it, and the
+    (C, 13) states of a world's C cubes (``CUBE_STATE``) that it sends after that in a world of
+    several; None for what the message does not carry (a plain-Python recording, another robot).
 
-    The names must be slim's layout, in order, optionally followed by the gripper state's: values
-    under other names are not this observation."""
+    The names must be slim's layout, in order, optionally followed by the gripper state's and then
+    the cubes': values under other names are not this observation."""
     names = tuple(names)
-    if names not in (OBS.element_names, _WITH_GRIPPER):
-        expected = _WITH_GRIPPER if len(names) == len(_WITH_GRIPPER) else OBS.element_names
+    extra = len(names) - len(_WITH_GRIPPER)
+    n_cubes = extra // CUBE_STATE.dim if extra > 0 and extra % CUBE_STATE.dim == 0 else 0
+    expected = _WITH_GRIPPER + cube_state_names(n_cubes) if n_cubes or extra == 0 else OBS.element_names
+    if names != expected:
         if len(names) != len(expected):
             raise InvalidMessage(f"observation names {len(names)} values, expected the {OBS_DIM} of slim's layout "
-                                 f"(or {len(_WITH_GRIPPER)} with the gripper state)")
+                                 f"(or {len(_WITH_GRIPPER)} with the gripper state, and {CUBE_STATE.dim} more per cube)")
         i = next(i for i, (a, b) in enumerate(zip(names, expected)) if a != b)
         raise InvalidMessage(f"observation value {i} is named {names[i][:40]!r}, expected {expected[i]!r} (slim's layout)")
     vector = np.asarray(values, dtype=np.float64).reshape(-1)
     if vector.size != len(names):
         raise InvalidMessage(f"observation has {vector.size} values, expected {len(names)} (one per name)")
-    gripper = finite_vector(vector[OBS_DIM:], GRIPPER_STATE.dim, "gripper state") if len(names) > OBS_DIM else None
-    return validate_observation(vector[:OBS_DIM]), gripper
+    gripper = finite_vector(vector[OBS_DIM:len(_WITH_GRIPPER)], GRIPPER_STATE.dim, "gripper state") if len(names) > OBS_DIM else None
+    cubes = finite_vector(vector[len(_WITH_GRIPPER):], n_cubes * CUBE_STATE.dim, "cube states").reshape(n_cubes, -1) if n_cubes else None
+    return validate_observation(vector[:OBS_DIM]), gripper, cubes

@@ -17,7 +17,7 @@ import numpy as np
 from mujoco import batch as mjbatch
 from scipy.spatial.transform import Rotation
 
-from slim_core.layout import ACTION, ACTION_DIM, OBS, OBS_DIM
+from slim_core.layout import ACTION, ACTION_DIM, CUBE_STATE, OBS, OBS_DIM
 from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
 from slim_core.world import model as panda
 from slim_core.world.osc import OscGains, osc_torques, orientation_error
@@ -404,18 +404,30 @@ class PandaWorld:
         obs[:, _OPENING] = qpos[:, self._finger_qpos].sum(axis=1)
         obs[:, _ARM_VEL] = qvel[:, self._arm_dof]
         obs[:, _OPENING_RATE] = qvel[:, self._finger_dof].sum(axis=1)
-        rows, cube = self._active_gather
-        obs[:, _CUBE_POSE] = qpos[rows, cube.qpos]  # position and quaternion, adjacent in both
-        obs[:, OBS["object_linvel"]] = qvel[rows, cube.linvel]
-        # MuJoCo gives a free body's angular velocity in its own frame; rotate it to the world.
-        cube_rot = self._xmat[rows[:, 0], cube.body].reshape(-1, 3, 3)
-        obs[:, OBS["object_angvel"]] = (cube_rot @ qvel[rows, cube.angvel][..., None])[..., 0]
+        obs[:, _CUBE_POSE], obs[:, OBS["object_linvel"]], obs[:, OBS["object_angvel"]] = self._cube_fields(*self._active_gather)
         pos = self._site_xpos[:, self._tcp]
         obs[:, OBS["ee_pos"]] = pos
         tool_quat = self._xquat[:, self._tcp_body]  # MuJoCo's own, normalised; sign chosen so that w >= 0
         obs[:, OBS["ee_quat"]] = tool_quat * np.where(tool_quat[:, :1] < 0, -1.0, 1.0)
         obs[:, _TOOL_TWIST] = (self._jacobian(pos) @ qvel[:, self._arm_dof, None])[..., 0]
         return obs
+
+    def _cube_fields(self, rows: np.ndarray, cube: "_CubeIndices") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N, 7) pose, (N, 3) linear and (N, 3) angular velocity (world frame) of the cube ``cube``
+        indexes in each world ``rows`` names."""
+        pose = self._qpos[rows, cube.qpos]  # position and quaternion, adjacent in both
+        # MuJoCo gives a free body's angular velocity in its own frame; rotate it to the world.
+        cube_rot = self._xmat[rows[:, 0], cube.body].reshape(-1, 3, 3)
+        return pose, self._qvel[rows, cube.linvel], (cube_rot @ self._qvel[rows, cube.angvel][..., None])[..., 0]
+
+    def object_states(self) -> np.ndarray:
+        """(N, n_cubes, 13): every cube's ``slim_core.layout.CUBE_STATE``, the fields the observation
+        gives its active cube (``observe``)."""
+        states = np.empty((self.n_envs, self.config.n_cubes, CUBE_STATE.dim))
+        for k in range(self.config.n_cubes):
+            pose, linvel, angvel = self._cube_fields(*self._gather(np.full(self.n_envs, k)))
+            states[:, k] = np.concatenate([pose, linvel, angvel], axis=1)  # CUBE_STATE's order
+        return states
 
     def object_poses(self) -> np.ndarray:
         """(N, n_cubes, 7): every cube's position and (w, x, y, z) quaternion."""
@@ -443,9 +455,13 @@ class PandaWorld:
 
     def _gather_active(self) -> tuple[np.ndarray, "_CubeIndices"]:
         """(N, 1) world rows and the active cubes' qpos / qvel columns and bodies, for ``observe``."""
-        qpos, dof = self._cube_qpos[self._active], self._cube_dof[self._active]
+        return self._gather(self._active)
+
+    def _gather(self, cube_of_world: np.ndarray) -> tuple[np.ndarray, "_CubeIndices"]:
+        """(N, 1) world rows and the qpos / qvel columns and bodies of cube ``cube_of_world[i]`` in world i."""
+        qpos, dof = self._cube_qpos[cube_of_world], self._cube_dof[cube_of_world]
         columns = _CubeIndices(qpos=qpos[:, None] + np.arange(7), linvel=dof[:, None] + np.arange(3),
-                               angvel=dof[:, None] + np.arange(3, 6), body=self._cube_body[self._active])
+                               angvel=dof[:, None] + np.arange(3, 6), body=self._cube_body[cube_of_world])
         return np.arange(self.n_envs)[:, None], columns
 
     def set_object_poses(self, ids: np.ndarray, poses: np.ndarray) -> None:

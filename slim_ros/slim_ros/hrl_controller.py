@@ -39,9 +39,9 @@ from slim_core.recording import messages as m
 from slim_core.recording import topics as rec
 from slim_core.runtime.controller_loop import ControllerLoop
 from slim_core.runtime.goals import Goal, GoalRules, validate_goal
-from slim_core.runtime.lockstep import Turn, Turns
+from slim_core.runtime.lockstep import Turn, Turns, observation_showing
 from slim_core.runtime.planner_loop import ACTIVE, FAILED
-from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_values, validate_observation
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_parts
 from slim_ros.plumbing import guarded, parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 _LEVEL = {FAILED: m.WARN}
@@ -75,6 +75,7 @@ class HrlControllerNode(Node):
         self.goal_stamp_ns: int | None = None  # the pending goal's stamp until its first skill is out
         self.goal_to_skill_s: list[float] = []
         self.planner_state: str | None = None  # the state in the planner's last status
+        self.turn_cube: int | None = None  # lockstep: the cube the planner's verdict on the last turn named
 
         self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
         self.pub_status = self.create_publisher(DiagnosticArray, rec.CONTROLLER_STATUS, qos(rec.CONTROLLER_STATUS))
@@ -133,7 +134,9 @@ class HrlControllerNode(Node):
     def on_planner_status(self, msg: DiagnosticArray) -> None:
         values = {v.key: v.value for s in msg.status for v in s.values}
         if self.turns is not None:
-            self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("goals_published", 0)), values.get("state"))
+            cube = values.get("active_cube")
+            verdict = (values.get("state"), int(cube) if cube is not None else None)
+            self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("goals_published", 0)), verdict)
             self.take_turns()
         else:
             self.follow_planner(values.get("state"))
@@ -157,12 +160,12 @@ class HrlControllerNode(Node):
         if self.loop is None:
             return
         try:
-            values = validate_observation(observation_values(msg.name, msg.position))
+            values, _, cubes = observation_parts(msg.name, msg.position)
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
         if self.turns is not None:
-            self.turns.observe(stamp_ns(msg.header.stamp), values)
+            self.turns.observe(stamp_ns(msg.header.stamp), (values, cubes))
             self.take_turns()
             return
         self.publish_skill(self.loop.step(values))
@@ -176,9 +179,10 @@ class HrlControllerNode(Node):
 
     def take_turn(self, turn: Turn) -> None:
         goals = [goal for goal in turn.messages if goal is not None]
-        for skill in self.loop.turn(turn.observation, turn.first, goals):
+        planner_state, self.turn_cube = turn.verdict
+        for skill in self.loop.turn(observation_showing(turn.observation, self.turn_cube), turn.first, goals):
             self.publish_skill(skill)
-        self.follow_planner(turn.verdict)
+        self.follow_planner(planner_state)
         self.publish_status(turn.stamp)
 
     def publish_skill(self, skill) -> None:
@@ -200,6 +204,8 @@ class HrlControllerNode(Node):
     def publish_status(self, observed_ns: int) -> None:
         """The state after answering the observation stamped ``observed_ns`` (stamped with it)."""
         status = {**self.loop.status(), "skills_published": self.skills_published}
+        if self.turns is not None:  # the cube the executor observes state observed_ns with
+            status["active_cube"] = self.turn_cube
         distance = status["distance"]
         text = status["state"] + ("" if distance is None else f": {distance:.3f} to the goal")
         self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(

@@ -1,7 +1,8 @@
 """panda_sim: the MuJoCo Panda world, stepped in real time (or faster), on ROS topics.
 
-Publishes the observation, joint states, tool and cube poses (and /clock) every control
-step, and the episode counter (/slim/episode, transient local) at start and after every reset,
+Publishes the observation (in a world of several cubes followed by every cube's state, from which
+the lockstep nodes observe a handover's state with the next cube), joint states, tool and cube
+poses (and /clock) every control step, and the episode counter (/slim/episode, transient local) at start and after every reset,
 its own (time limit, a cube off the table) or commanded; applies each validated arm command
 for one step (``slim_core.runtime.sim_loop``).
 With ``real_time_factor`` 0 it runs unthrottled: it steps as soon as the command answering the
@@ -203,7 +204,10 @@ class PandaSim(Node):
         # The observation goes last: the executor answers it at once, the rest is already out.
         self.state_ns, self.state_published_s = stamp, time.perf_counter()
         self.loop.published(self.state_published_s)
-        self.pub_obs.publish(to_msg(JointState, m.observation(stamp, obs, world.gripper_state()[0])))
+        # In a world of several cubes every cube's state follows, so that the lockstep nodes observe state t
+        # with the cube the planner's verdict on t names (a handover's new cube: ``showing_cube``).
+        cubes = world.object_states()[0] if world.config.n_cubes > 1 else None
+        self.pub_obs.publish(to_msg(JointState, m.observation(stamp, obs, world.gripper_state()[0], cubes)))
 
     def reject(self, reason: str, what: str = "arm command") -> None:
         self.report(m.ERROR, f"dropped {what}: {reason}")

@@ -144,7 +144,8 @@ class SafetyMonitorNode(Node):
         self.finish_judging()
         try:
             self.observation_source.admit(stamp, self.now_ns())
-            self.monitor.observe(*observation_parts(msg.name, msg.position))
+            obs, gripper, _ = observation_parts(msg.name, msg.position)  # the arm's safety: whichever cube is active
+            self.monitor.observe(obs, gripper)
         except ValueError as error:  # InvalidMessage, or a state the monitor refuses: it now holds
             self.observed_ns = None
             self.report(m.ERROR, f"dropped observation: {error}")

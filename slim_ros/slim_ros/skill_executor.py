@@ -32,8 +32,8 @@ from slim_core.recording.messages import ERROR, arm_command
 from slim_core.recording.topics import WORLD_FRAME
 from slim_core.runtime.ahead import OneStepAhead
 from slim_core.runtime.executor import SkillExecutor
-from slim_core.runtime.lockstep import Turn, Turns
-from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_parts, validate_observation
+from slim_core.runtime.lockstep import Turn, Turns, observation_showing
+from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_parts
 from slim_core.world.world import WorldConfig
 from slim_ros.plumbing import Reporter, guarded, joy_to_action, parameter_declarer, qos, report_timings, run, stamp_ns, to_msg
 
@@ -100,8 +100,9 @@ class SkillExecutorNode(Node):
         self.take_turns()
 
     def on_controller_status(self, msg: DiagnosticArray) -> None:
-        counted = next((v.value for s in msg.status for v in s.values if v.key == "skills_published"), "0")
-        self.turns.verdict(stamp_ns(msg.header.stamp), int(counted))
+        values = {v.key: v.value for s in msg.status for v in s.values}
+        cube = values.get("active_cube", "None")
+        self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("skills_published", 0)), None if cube == "None" else int(cube))
         self.take_turns()
 
     def _select(self, values) -> None:
@@ -117,15 +118,14 @@ class SkillExecutorNode(Node):
 
     def on_observation(self, msg: JointState) -> None:
         try:
-            values, gripper = observation_parts(msg.name, msg.position)
-            values = validate_observation(values)
+            values, gripper, cubes = observation_parts(msg.name, msg.position)
         except InvalidMessage as error:
             self.reject(f"dropped observation: {error}")
             return
         if self.turns is None:  # stamped with the state it answers: the monitor judges it against that one
             self.answer(values, stamp_ns(msg.header.stamp), gripper)
             return
-        self.turns.observe(stamp_ns(msg.header.stamp), values)
+        self.turns.observe(stamp_ns(msg.header.stamp), (values, cubes))
         self.take_turns()
 
     def take_turns(self) -> None:
@@ -135,7 +135,7 @@ class SkillExecutorNode(Node):
     def take_turn(self, turn: Turn) -> None:
         for values in turn.messages:
             self._select(values)
-        if turn.stamp != self.answered_ns and self.answer(turn.observation, turn.stamp):
+        if turn.stamp != self.answered_ns and self.answer(observation_showing(turn.observation, turn.verdict), turn.stamp):
             self.answered_ns = turn.stamp
 
     def answer(self, values, stamp: int, gripper=None) -> bool:
