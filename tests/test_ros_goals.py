@@ -18,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray, PoseStamped
 from nav_msgs.msg import Path
 from rclpy.qos import QoSProfile
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, Int64
 
 from slim_core.layout import OBS
@@ -74,8 +75,9 @@ def path_msg(points, stamp_ns=0, frame_id="world") -> Path:
 
 def test_every_input_topic_matches_a_ros_default_qos_publisher(graph):
     # Besides the recorder: waypoints: planner + controller; goal: controller + this test's probe; skill:
-    # executor, monitor (judging ahead) + the probe; active cube: sim + planner; reset: sim (the planner hears resets on /slim/episode)
-    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 3, rec.RESET: 2, rec.SKILL: 4}
+    # executor, monitor (judging ahead) + the probe; active cube: sim + planner + controller (real time); reset: sim
+    # (the planner hears resets on /slim/episode)
+    expected = {rec.WAYPOINTS: 3, rec.GOAL: 3, rec.ARRANGEMENT: 2, rec.ACTIVE_CUBE: 4, rec.RESET: 2, rec.SKILL: 4}
     graph.spin_until(lambda: all(graph.pub[t].get_subscription_count() >= n for t, n in expected.items()), 10,
                      "every node's subscription to match")
     assert {t: graph.pub[t].get_subscription_count() for t in expected} == expected
@@ -178,3 +180,41 @@ def test_in_a_plan_a_point_reached_while_a_skill_runs_hands_over_without_stoppin
     assert int(planner(graph)["points_reached"]) >= 1  # the middle point
     lengths = [len(s.data) for s in graph.skills]
     assert 0 not in lengths[: max(i for i, n in enumerate(lengths) if n) + 1], lengths
+
+
+def test_in_real_time_the_controller_chooses_a_handovers_first_skill_for_the_cube_named(tmp_path):
+    """The planner sends /slim/active_cube just before a handover's goal, while the latest observation
+    still shows the previous cube: the controller looks at it again with the cube named."""
+    from slim_core.control import make_selector
+    from slim_core.layout import CUBE_STATE, showing_cube
+    from slim_core.learning.policy import SkillPolicy
+    from slim_core.runtime.graph import REPO_ROOT
+    from slim_core.world.world import PandaWorld, WorldConfig
+
+    policy = REPO_ROOT / "policies" / "slim_pose" / "policy.pt"  # phi on the cube's pose: the cube decides z
+    graph = start_graph({"hrl_controller": {"policy_path": str(policy)}})
+    try:
+        world = PandaWorld(WorldConfig(n_cubes=3), n_envs=1, seed=2)
+        obs, cubes = world.reset()[0], world.object_states()[0]
+        assert np.linalg.norm(cubes[2, CUBE_STATE["object_pos"]] - OBS.get(obs, "object_pos")) > 0.05
+        probe, controller = graph.probe, graph.nodes["hrl_controller"]
+        skills = []
+        probe.create_subscription(Float64MultiArray, rec.SKILL, skills.append, qos(rec.SKILL))
+        pub_cube = probe.create_publisher(Int64, rec.ACTIVE_CUBE, qos(rec.ACTIVE_CUBE))
+        pub_goal = probe.create_publisher(PoseStamped, rec.GOAL, qos(rec.GOAL))
+        graph.spin_until(lambda: pub_goal.get_subscription_count() and pub_cube.get_subscription_count(), 10, "the controller")
+        stamp = probe.stamp_ago_ns(0.0)
+        probe.pub_observation.publish(to_msg(JointState, m.observation(stamp, obs, world.gripper_state()[0], cubes)))
+        graph.spin_until(lambda: controller.loop.obs is not None, 5, "the observation")
+        pub_cube.publish(Int64(data=2))
+        graph.spin_until(lambda: controller.heard_cube == 2, 5, "the cube named")
+        goal = [0.6, 0.1, 0.025]
+        pub_goal.publish(to_msg(PoseStamped, m.pose_stamped(probe.stamp_ago_ns(0.0), goal, m.IDENTITY_QUAT)))
+        graph.spin_until(lambda: skills, 5, "the goal's first skill")
+        selector = make_selector("zero_shot", SkillPolicy.load(policy), task="position")
+        expected = selector.select(showing_cube(obs, cubes[2])[None], np.array([goal]))[0]
+        previous_cube = selector.select(obs[None], np.array([goal]))[0]
+        np.testing.assert_allclose(skills[-1].data, expected, rtol=0, atol=1e-6)
+        assert np.linalg.norm(expected - previous_cube) > 0.1  # the two cubes ask for different skills
+    finally:
+        graph.shutdown()

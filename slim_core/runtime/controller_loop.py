@@ -72,6 +72,11 @@ class ControllerLoop:
         self.goal, self.state, self.distance = None, IDLE, None
         return self._stop()
 
+    def observe(self, values) -> None:
+        """Look at the current state again, without a step or a choice: a handover's state with the
+        next cube as the object (real time: the planner names the cube just before its goal)."""
+        self.obs = validate_observation(values)
+
     def step(self, values) -> np.ndarray | None:
         """One observation (42,) -> the skill message to publish now (z (6,) or STOP), or None."""
         obs = self.obs = validate_observation(values)

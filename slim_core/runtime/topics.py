@@ -46,7 +46,7 @@ GRAPH: tuple[Link, ...] = (
     Link(_topic(rec.WAYPOINTS), ("user",), (PLANNER, CONTROLLER, RECORDER)),
     Link(_topic(rec.ARRANGEMENT), ("user",), (PLANNER, RECORDER)),
     Link(_topic(rec.GOAL), (PLANNER, "user"), (CONTROLLER, RECORDER)),
-    Link(_topic(rec.ACTIVE_CUBE), (PLANNER, "user"), (SIM, PLANNER, RECORDER)),  # the planner: a user's choice
+    Link(_topic(rec.ACTIVE_CUBE), (PLANNER, "user"), (SIM, PLANNER, CONTROLLER, RECORDER)),  # the planner: a user's choice; the controller in real time
     Link(_topic(rec.PLAN), (PLANNER,), (CONTROLLER, RECORDER)),  # the controller: a plan starts
     Link(_topic(rec.PLANNER_STATUS), (PLANNER,), (CONTROLLER, RECORDER)),
     Link(_topic(rec.CONTROLLER_STATUS), (CONTROLLER,), (EXECUTOR, RECORDER)),  # the executor in lockstep only

@@ -14,6 +14,9 @@ or more until the next goal came: 15 steps without a command in one 15 s bench w
 With ``lockstep`` it answers each observation only once the planner's verdict on it (its status,
 stamped with the state it judged) and every goal that verdict counts are in, and stamps its own
 status with that state and the number of skills it has published (``slim_core.runtime.lockstep``).
+In a world of several cubes it observes each state with the cube the planner names: the verdict's
+in lockstep, in real time the last one on /slim/active_cube (the planner sends it just before the
+goal of a handover, so the new cube's first skill is chosen for the new cube).
 
 A controller that cannot be built (e.g. a skills file without phi) does not stop the graph:
 the node reports why on /diagnostics and refuses goals with that reason.
@@ -31,7 +34,7 @@ from nav_msgs.msg import Path as PathMsg
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange
 from sensor_msgs.msg import JointState
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Int64
 
 from slim_core.control import DEFAULT_STEPS_PER_SELECTION, make_selector
 from slim_core.learning.policy import SkillPolicy, default_policy_path
@@ -76,6 +79,8 @@ class HrlControllerNode(Node):
         self.goal_to_skill_s: list[float] = []
         self.planner_state: str | None = None  # the state in the planner's last status
         self.turn_cube: int | None = None  # lockstep: the cube the planner's verdict on the last turn named
+        self.heard_cube: int | None = None  # real time: the cube last named on /slim/active_cube
+        self.observed: tuple | None = None  # real time: the latest observation and cube states (observation_parts)
 
         self.pub_skill = self.create_publisher(Float64MultiArray, rec.SKILL, qos(rec.SKILL))
         self.pub_status = self.create_publisher(DiagnosticArray, rec.CONTROLLER_STATUS, qos(rec.CONTROLLER_STATUS))
@@ -94,6 +99,8 @@ class HrlControllerNode(Node):
         self.create_subscription(PathMsg, rec.WAYPOINTS, guarded(self.on_waypoints, self.reject), qos(rec.WAYPOINTS))
         self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, guarded(self.on_planner_status, self.reject), qos(rec.PLANNER_STATUS))
         self.create_subscription(PathMsg, rec.PLAN, guarded(self.on_plan, self.reject), qos(rec.PLAN))
+        if not lockstep:  # in lockstep the planner's verdict names the cube
+            self.create_subscription(Int64, rec.ACTIVE_CUBE, guarded(self.on_active_cube, self.reject), qos(rec.ACTIVE_CUBE))
         self.description = f"{controller}, task {task}, K = {steps}" + (", lockstep" if lockstep else "") + (f" ({self.unavailable})" if self.unavailable else "")
         # "ready" once the executor hears /slim/skill: a skill published before that would be lost.
         ready_when_matched(self, [self.pub_skill], f"hrl_controller ready: {self.description}")
@@ -141,6 +148,15 @@ class HrlControllerNode(Node):
         else:
             self.follow_planner(values.get("state"))
 
+    def on_active_cube(self, msg: Int64) -> None:
+        """Real time: observe the latest state again with the cube named (a handover's, before its goal)."""
+        if self.loop is None:
+            return
+        cube = int(msg.data)
+        if self.observed is not None:
+            self.loop.observe(observation_showing(self.observed, cube))  # a cube the state lacks: refused here
+        self.heard_cube = cube
+
     def on_plan(self, msg: PathMsg) -> None:
         self.in_plan(True)
 
@@ -168,7 +184,8 @@ class HrlControllerNode(Node):
             self.turns.observe(stamp_ns(msg.header.stamp), (values, cubes))
             self.take_turns()
             return
-        self.publish_skill(self.loop.step(values))
+        self.observed = (values, cubes)
+        self.publish_skill(self.loop.step(observation_showing(self.observed, self.heard_cube)))
         self.publish_status(stamp_ns(msg.header.stamp))
 
     def take_turns(self) -> None:
