@@ -216,5 +216,10 @@ def test_in_real_time_the_controller_chooses_a_handovers_first_skill_for_the_cub
         previous_cube = selector.select(obs[None], np.array([goal]))[0]
         np.testing.assert_allclose(skills[-1].data, expected, rtol=0, atol=1e-6)
         assert np.linalg.norm(expected - previous_cube) > 0.1  # the two cubes ask for different skills
+        # A cube the world lacks is refused, and the state is still observed (with the cube named before).
+        pub_cube.publish(Int64(data=5))
+        graph.spin_until(lambda: any("names cube 5, the observation has 3" in s for s in probe.statuses("hrl_controller")), 5, "the refusal")
+        assert controller.heard_cube == 2
+        np.testing.assert_array_equal(controller.loop.obs, showing_cube(obs, cubes[2]))
     finally:
         graph.shutdown()

@@ -185,7 +185,12 @@ class HrlControllerNode(Node):
             self.take_turns()
             return
         self.observed = (values, cubes)
-        self.publish_skill(self.loop.step(observation_showing(self.observed, self.heard_cube)))
+        try:
+            shown = observation_showing(self.observed, self.heard_cube)
+        except ValueError as error:  # named before the first observation, of a cube this world lacks
+            self.reject(f"ignored /slim/active_cube {self.heard_cube}: {error}")
+            self.heard_cube, shown = None, values
+        self.publish_skill(self.loop.step(shown))
         self.publish_status(stamp_ns(msg.header.stamp))
 
     def take_turns(self) -> None:
