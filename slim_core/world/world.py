@@ -56,7 +56,7 @@ if _CUBE_POSE.stop - _CUBE_POSE.start != 7 or _TOOL_TWIST.stop - _TOOL_TWIST.sta
 
 @dataclass(frozen=True)
 class _CubeIndices:
-    """Where each world's active cube lives in MuJoCo's arrays: (N, 7) qpos, (N, 3) linear and angular qvel columns, (N,) body."""
+    """Where one cube of each world (the active one, for ``observe``) lives in MuJoCo's arrays: (N, 7) qpos, (N, 3) linear and angular qvel columns, (N,) body."""
 
     qpos: np.ndarray
     linvel: np.ndarray
@@ -206,7 +206,7 @@ class PandaWorld:
         self._seed(seed)
         self._episode_step = np.zeros(n_envs, dtype=np.int64)
         self._active = np.zeros(n_envs, dtype=np.int64)
-        self._active_gather = self._gather_active()
+        self._active_gather = self._gather(self._active)  # for ``observe``
         self._gripper_target = np.full(n_envs, panda.FINGER_STROKE)
         self.reset()
 
@@ -451,11 +451,7 @@ class PandaWorld:
         if np.any((index < 0) | (index >= self.config.n_cubes)):
             raise ValueError(f"object index must be in 0..{self.config.n_cubes - 1}, got {index}")
         self._active = index.copy()
-        self._active_gather = self._gather_active()
-
-    def _gather_active(self) -> tuple[np.ndarray, "_CubeIndices"]:
-        """(N, 1) world rows and the active cubes' qpos / qvel columns and bodies, for ``observe``."""
-        return self._gather(self._active)
+        self._active_gather = self._gather(self._active)  # for ``observe``
 
     def _gather(self, cube_of_world: np.ndarray) -> tuple[np.ndarray, "_CubeIndices"]:
         """(N, 1) world rows and the qpos / qvel columns and bodies of cube ``cube_of_world[i]`` in world i."""
