@@ -10,7 +10,8 @@ that state is observed.
 
 With ``lockstep`` it answers observation t only once the controller's verdict on t (its status,
 stamped t) and every skill that verdict counts are in, and stamps the command t, the time of the
-state it answers (``slim_core.runtime.lockstep``).
+state it answers (``slim_core.runtime.lockstep``); it observes t with the cube that verdict names
+(a handover's next cube, from the cubes' states in the observation message).
 """
 
 from __future__ import annotations
