@@ -188,7 +188,10 @@ def run_on_ray(
     else:
         ray.init(address=address)
     try:
-        task = ray.remote(num_cpus=threads)(run_trial)
+        # One worker process per trial (max_calls=1): a trial imports the code as it is when it starts. A reused
+        # worker kept the modules of its first trial and lazily imported the changed ones of a later edit: two
+        # trials of a sweep failed their evaluation on an ImportError (2026-12-22).
+        task = ray.remote(num_cpus=threads, max_calls=1)(run_trial)
         running = {task.remote(spec, trial, Path(out).resolve(), threads): trial for trial in trials}
         failed = 0
         while running:
