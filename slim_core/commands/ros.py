@@ -155,6 +155,7 @@ def send(args: argparse.Namespace) -> int:
 
 
 CONTROL_HZ = 20.0  # the params file's control rate: turns --steps-per-point into the planner's seconds
+SETTLE_BEFORE_STOP_S = 0.5  # s between the end of the plan and the stop of the graph (see follow)
 
 
 def follow(args: argparse.Namespace) -> int:
@@ -236,6 +237,10 @@ def follow(args: argparse.Namespace) -> int:
         graph.stop()
         print(f"slim ros follow: {error}", file=sys.stderr)
         return 1
+    # Every node alive a moment longer, so what was sent for the plan's last steps reaches the recorder:
+    # a node stopped at once drops what it has not delivered yet (a fresh-clone test run's bag once lacked
+    # one step's /slim/object_poses). In lockstep the world waits after the plan, so nothing else is recorded.
+    time.sleep(SETTLE_BEFORE_STOP_S)
     graph.stop()
     from slim_core.recording.analyze import arrangement_metrics_of_plan, format_table, plan_arrays_from_bag, run_metrics
     from slim_core.recording.bag import BagError, BagReader

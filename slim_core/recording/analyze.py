@@ -119,9 +119,10 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
         raise BagError(f"{bag.mcap_path}: plan {plan} has no recorded steps or no {T.PLAN} message")
     waypoints = np.array([messages.point_to_array(p.pose.position) for p in plans[plan - 1][1].poses])
     cubes = {messages.stamp_to_ns(msg.header.stamp): msg for _, msg in bag.decoded(T.OBJECT_POSES)}
-    missing = [stamp for stamp, *_ in steps if stamp not in cubes]
+    missing = [i for i, (stamp, *_) in enumerate(steps) if stamp not in cubes]
     if missing:
-        raise BagError(f"{bag.mcap_path}: {len(missing)} judged steps have no {T.OBJECT_POSES} message with their stamp")
+        raise BagError(f"{bag.mcap_path}: {len(missing)} judged steps have no {T.OBJECT_POSES} message with their stamp "
+                       f"(steps {', '.join(map(str, missing[:5]))}{' ...' if len(missing) > 5 else ''} of {len(steps)})")
     positions = np.array([messages.pose_to_array(cubes[stamp].poses[cube])[:3] for stamp, _, _, cube in steps])
     safety = bag.decoded(T.SAFETY)
     verdict = np.searchsorted(np.array([messages.stamp_to_ns(msg.header.stamp) for _, msg in safety], dtype=np.int64),
