@@ -18,7 +18,7 @@ from mujoco import batch as mjbatch
 from scipy.spatial.transform import Rotation
 
 from slim_core.layout import ACTION, ACTION_DIM, CUBE_STATE, OBS, OBS_DIM
-from slim_core.safety import CONSTRAINTS, SafetyChecker, SafetyConfig, indicator
+from slim_core.safety import SafetyChecker, SafetyConfig, indicator
 from slim_core.world import model as panda
 from slim_core.world.osc import OscGains, osc_torques, orientation_error
 from slim_core.world.rotations import quat_to_mat, random_rotations
