@@ -163,3 +163,42 @@ def test_a_draining_node_serves_what_was_sent_just_before_its_stop_and_then_stop
         for node in (sender, receiver):
             node.destroy_node()
         rclpy.shutdown(context=context)
+
+
+def test_the_recorder_keeps_every_message_that_arrived_while_it_could_not_write(tmp_path):
+    """A recorder descheduled for a while (a loaded machine) must not lose the graph's messages: its
+    subscriptions queue far more than a control stream's 10 (a bag once lacked one step's cube poses)."""
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+
+    from slim_core.recording import messages
+    from slim_ros.plumbing import _drain, chosen_executor, qos, to_msg
+    from slim_ros.recorder import Recorder
+    from ros_support import overrides
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = chosen_executor()(context=context)
+    recorder = Recorder(context=context, parameter_overrides=overrides(
+        {"output_dir": str(tmp_path / "bag"), "topics": [rec.OBJECT_POSES]}))
+    sender = rclpy.create_node("lag_sender", context=context)
+    try:
+        publisher = sender.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES))
+        executor.add_node(recorder)
+        for _ in range(200):  # until matched
+            if publisher.get_subscription_count():
+                break
+            executor.spin_once(timeout_sec=0.05)
+        assert publisher.get_subscription_count() == 1
+        sent = [1_000_000 * (i + 1) for i in range(60)]
+        for stamp in sent:  # the recorder's executor does not run meanwhile
+            publisher.publish(to_msg(PoseArray, messages.pose_array(stamp, np.array([[0.5, 0.0, 0.025, 1.0, 0.0, 0.0, 0.0]]))))
+        _drain(executor, 5.0)
+    finally:
+        recorder.close()
+        executor.shutdown()
+        for node in (sender, recorder):
+            node.destroy_node()
+        rclpy.shutdown(context=context)
+    recorded = [stamp_ns(msg.header.stamp) for _, msg in BagReader(tmp_path / "bag").decoded(rec.OBJECT_POSES)]
+    assert recorded == sent

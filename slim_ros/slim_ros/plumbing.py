@@ -32,12 +32,12 @@ from slim_core.runtime.topics import LINKS
 from slim_core.runtime.validation import InvalidMessage, Publisher, StampPolicy, TrustedSource, validate_arm_command
 
 
-def qos(topic: str) -> QoSProfile:
-    """The QoS the topic table gives ``topic``."""
+def qos(topic: str, depth: int | None = None) -> QoSProfile:
+    """The QoS the topic table gives ``topic``; ``depth`` replaces its queue depth (which matching ignores)."""
     q = LINKS[topic].topic.qos
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
-        depth=q.depth,
+        depth=q.depth if depth is None else depth,
         reliability=ReliabilityPolicy.RELIABLE if q.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if q.durability == "transient_local" else DurabilityPolicy.VOLATILE,
     )

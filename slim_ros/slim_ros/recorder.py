@@ -22,6 +22,10 @@ from slim_ros.plumbing import parameter_declarer, qos, ready_when_matched, run
 RECORDED = tuple(link.topic.name for link in GRAPH if RECORDER in link.subscribers)
 # Topics of the observation -> command loop: `slim ros run` starts its clock once the recorder hears them.
 CONTROL_LOOP_TOPICS = (rec.OBSERVATION, rec.ARM_COMMAND_REQUEST, rec.ARM_COMMAND)
+# Messages each subscription holds while the recorder cannot write (descheduled on a loaded machine):
+# with a stream's own depth of 10 an 11th message dropped the oldest (a lockstep bag once lacked one
+# step's cube poses); 1000 is 50 s of a 20 Hz stream, a few MB at most.
+QUEUE_DEPTH = 1000
 
 
 def message_class(msgtype: str) -> type:
@@ -49,7 +53,7 @@ class Recorder(Node):
         for name in names:
             msgtype = LINKS[name].topic.msgtype
             self.writer.add_topic(name, msgtype, LINKS[name].topic.qos)
-            sub = self.create_subscription(message_class(msgtype), name, self._writer_for(name, msgtype), qos(name), raw=True)
+            sub = self.create_subscription(message_class(msgtype), name, self._writer_for(name, msgtype), qos(name, QUEUE_DEPTH), raw=True)
             if name in CONTROL_LOOP_TOPICS:
                 self._control_loop.append(sub)
         # Chunks are also closed on a timer, so a quiet graph still reaches the disk.
