@@ -202,3 +202,60 @@ def test_the_recorder_keeps_every_message_that_arrived_while_it_could_not_write(
         rclpy.shutdown(context=context)
     recorded = [stamp_ns(msg.header.stamp) for _, msg in BagReader(tmp_path / "bag").decoded(rec.OBJECT_POSES)]
     assert recorded == sent
+
+
+HUNG_TEARDOWN_NODE = """
+import ctypes, sys, time
+from rclpy.node import Node
+from slim_ros.plumbing import run
+
+class Hangs(Node):
+    def __init__(self):
+        super().__init__("hangs")
+        self.get_logger().info("hangs ready")
+
+    def destroy_node(self):
+        print("destroying", file=sys.stderr, flush=True)
+        if sys.argv[1] == "releasing":
+            time.sleep(60)  # a hang that lets other threads run
+        else:
+            ctypes.PyDLL(None).sleep(60)  # C code that holds the GIL while it hangs
+        return super().destroy_node()
+
+sys.exit(run(Hangs, []))
+"""
+
+
+@pytest.mark.parametrize("hang, code", [("releasing", 0), ("holding_the_gil", 1)])
+def test_a_node_whose_rclpy_teardown_hangs_still_exits_soon_after_ctrl_c(tmp_path, hang, code):
+    """``plumbing.run`` gives rclpy's teardown TEARDOWN_LIMIT_S (a launcher's stop waits 10 s, then kills):
+    the node exits with its own status and its stacks, or, when the hang holds the GIL, 2 s later with 1."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from slim_ros.plumbing import TEARDOWN_LIMIT_S
+
+    script = tmp_path / "hangs.py"
+    script.write_text(HUNG_TEARDOWN_NODE)
+    proc = subprocess.Popen([sys.executable, str(script), hang], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 30
+        seen = ""
+        while "hangs ready" not in seen:
+            assert time.monotonic() < deadline and proc.poll() is None, seen
+            seen += proc.stdout.readline()
+        proc.send_signal(signal.SIGINT)
+        began = time.monotonic()
+        assert proc.wait(timeout=TEARDOWN_LIMIT_S + 6) == code
+        took = time.monotonic() - began
+        rest = proc.stdout.read()
+    finally:
+        proc.kill()
+    assert "destroying" in rest
+    limit = TEARDOWN_LIMIT_S + (0 if code == 0 else 2.0)
+    assert limit - 0.5 < took < limit + 3.0, took
+    assert "in destroy_node" in rest  # the stacks say where it hung
+    if code == 0:
+        assert "rclpy's teardown still running" in rest

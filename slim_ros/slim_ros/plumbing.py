@@ -5,10 +5,13 @@ from __future__ import annotations
 import faulthandler
 import inspect
 import json
+import os
 import signal
 import sys
+import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -199,6 +202,9 @@ def guarded(callback: Callable, on_failure: Callable[[str], None]) -> Callable:
 # How often a spinning node looks at its stop flag (s): the shutdown's latency, and nothing else.
 STOP_POLL_S = 0.1
 DRAIN_QUIET_S = 0.05  # a stopping node that drains (``drain_on_stop_s``) is done once this long passes with nothing to serve
+# rclpy's own teardown (executor shutdown, destroy_node, context shutdown) is given this long once the
+# nodes' files are closed; it hung once in a few hundred stops, stuck in destroy_node (rclpy 7.1).
+TEARDOWN_LIMIT_S = 4.0
 
 
 def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args: list[str] | None = None) -> int:
@@ -219,7 +225,8 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
     set ("the given context is not valid", exit 1) or never wakes (killed after the graph's stop
     timeout); 4 of 15 `slim ros run` stops went one of those ways. Here a signal only sets a flag,
     the executor spins in STOP_POLL_S slices and, once the flag is up, the callback in progress has
-    finished, the nodes close and the context goes down on this thread.
+    finished, the nodes close and the context goes down on this thread; rclpy's part of that is
+    abandoned after TEARDOWN_LIMIT_S (``teardown_limit``).
     """
     factories = node_factory if isinstance(node_factory, tuple) else (node_factory,)
     require_confinement("this node")
@@ -257,12 +264,35 @@ def run(node_factory: Callable[[], Node] | tuple[Callable[[], Node], ...], args:
         # handler's __exit__ under executor.shutdown(): the handler, already marked for destruction,
         # was destroyed while the executor unregistered its callback (the lock it then waits on is
         # not seen from Python). 0 hangs in 42 stops in this order.
-        if executor is not None:
-            executor.shutdown()
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        with teardown_limit(TEARDOWN_LIMIT_S, code):
+            if executor is not None:
+                executor.shutdown()
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
+
+
+@contextmanager
+def teardown_limit(seconds: float, code: int) -> Iterator[None]:
+    """Exit with ``code`` if the block still runs after ``seconds``: it is rclpy's teardown, the nodes'
+    work and files are done, and a stop that hung would be killed by its launcher instead. The stacks
+    go to stderr (the node's log) first, so a hang still says where it was. A Python thread needs the
+    GIL, so C code that hangs holding it is ended by faulthandler's own thread 2 s later (status 1)."""
+    def abandon() -> None:
+        print(f"rclpy's teardown still running after {seconds:g} s; exiting without it (stacks follow)", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(all_threads=True)
+        os._exit(code)
+
+    timer = threading.Timer(seconds, abandon)
+    timer.daemon = True
+    timer.start()
+    faulthandler.dump_traceback_later(seconds + 2.0, exit=True)
+    try:
+        yield
+    finally:
+        timer.cancel()
+        faulthandler.cancel_dump_traceback_later()
 
 
 def _drain(executor: Executor, seconds: float) -> None:
