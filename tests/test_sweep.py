@@ -62,8 +62,21 @@ def test_the_coverage_verdict_follows_the_numbers():
     assert ": holds: SLIM 30.0" in held and "sasd 12.0" in held  # the best rival is named
     assert "not swept or unfinished: slim_ur" in held  # a partial sweep says what it left out
     failed = coverage_verdict(_stats(slim=(12, 0.99), lsd=(10, 0.5), diayn=(12, 0.9), sasd=(20, 0.99)))
-    assert ": does not hold: SLIM 12.0 is not above diayn 12.0, sasd 20.0" in failed  # a tie is not "above"
+    assert ": does not hold: SLIM 12.0 is not above diayn 12.0 (too few training seeds for a test), sasd 20.0" in failed  # a tie is not "above"
     assert "not judged" in coverage_verdict(_stats(slim=(30, 0.99)))
+
+
+def test_the_coverage_verdict_tests_the_gap_over_training_seeds():
+    # The 1M-step sweep's six training seeds of slim and slim_nr (README): Welch's t = -2.40, df 7.0, p 0.047.
+    by_seed = {"slim": [23.0, 25.0, 23.5, 31.5, 23.5, 19.25], "slim_nr": [43.0, 30.5, 36.75, 22.75, 44.25, 26.0]}
+    spec = SweepSpec(tuple(by_seed), tuple(range(6)), 512, eval_seeds=(100,))
+    stats = variant_stats(spec, {Trial(v, s): record(v, s, [c], [1.0]) for v, cs in by_seed.items() for s, c in enumerate(cs)})
+    assert "slim_nr 33.9 (Welch p 0.047 over 6 and 6 training seeds)" in coverage_verdict(stats)
+    assert "(too few training seeds for a test)" in coverage_verdict(_stats(slim=(12, 0.99), lsd=(20, 0.5)))
+    flat = {"slim": [9.0, 9.0], "sasd": [9.0, 9.0]}  # both stayed still on every seed
+    spec = SweepSpec(tuple(flat), (0, 1), 512, eval_seeds=(100,))
+    stats = variant_stats(spec, {Trial(v, s): record(v, s, [c], [1.0]) for v, cs in flat.items() for s, c in enumerate(cs)})
+    assert "sasd 9.0 (no spread over training seeds to test)" in coverage_verdict(stats)
 
 
 def test_the_safety_verdict_follows_the_numbers():

@@ -245,6 +245,20 @@ def variant_stats(spec: SweepSpec, records: dict[Trial, dict]) -> dict[str, dict
     return stats
 
 
+def seed_test(a: dict, b: dict) -> str:
+    """Welch's t-test of two variants' coverage, one value per training seed (the mean over its
+    evaluation seeds: the evaluation seeds of one trial are not independent samples of the learner)."""
+    from scipy.stats import ttest_ind
+
+    x, y = list(a["coverage_by_seed"].values()), list(b["coverage_by_seed"].values())
+    if len(x) < 2 or len(y) < 2:
+        return "too few training seeds for a test"
+    p = float(ttest_ind(x, y, equal_var=False).pvalue)
+    if not np.isfinite(p):
+        return "no spread over training seeds to test"
+    return f"Welch p {p:.2g} over {len(x)} and {len(y)} training seeds"
+
+
 def coverage_verdict(stats: dict[str, dict]) -> str:
     claim = "SLIM's coverage is above every baseline and ablation"
     others = {v: s for v, s in stats.items() if v != "slim"}
@@ -255,11 +269,12 @@ def coverage_verdict(stats: dict[str, dict]) -> str:
     scope = f" (not swept or unfinished: {', '.join(missing)})" if missing else ""
     beaten_by = [v for v, s in others.items() if s["coverage_mean"] >= slim["coverage_mean"]]
     if beaten_by:
-        rivals = ", ".join(f"{v} {others[v]['coverage_mean']:.1f}" for v in beaten_by)
+        rivals = ", ".join(f"{v} {others[v]['coverage_mean']:.1f} ({seed_test(slim, others[v])})" for v in beaten_by)
         return f"{claim}: does not hold: SLIM {slim['coverage_mean']:.1f} is not above {rivals}{scope}"
     best = max(others, key=lambda v: others[v]["coverage_mean"])
     return (f"{claim}: holds: SLIM {slim['coverage_mean']:.1f} +- {slim['coverage_std']:.1f} against the best of "
-            f"{len(others)} others, {best} {others[best]['coverage_mean']:.1f} +- {others[best]['coverage_std']:.1f}{scope}")
+            f"{len(others)} others, {best} {others[best]['coverage_mean']:.1f} +- {others[best]['coverage_std']:.1f} "
+            f"({seed_test(slim, others[best])}){scope}")
 
 
 def safety_verdict(stats: dict[str, dict]) -> str:
