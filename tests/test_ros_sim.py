@@ -70,13 +70,16 @@ def test_clock_advances_one_control_period_per_step(graph):
 def test_reset_with_a_seed_reproduces_that_world(graph):
     probe = graph.probe
     n = len(probe.observations)
+    expected = OBS.get(PandaWorld(WorldConfig(n_cubes=3), n_envs=1, seed=0).reset(seed=7)[0], "object_pos")
     probe.pub_reset.publish(Int64(data=7))
-    graph.spin_until(lambda: len(probe.observations) > n + 1, 5, "observations after the reset")
-    expected = PandaWorld(WorldConfig(n_cubes=3), n_envs=1, seed=0).reset(seed=7)[0]
-    observed = [np.asarray(o.position) for o in probe.observations[n:]]
-    # The reset publishes the new episode's first state at once (before any step).
-    match = [np.allclose(OBS.get(o, "object_pos"), OBS.get(expected, "object_pos"), atol=1e-9) for o in observed]
-    assert any(match), "no observation matched a fresh world reset with seed 7"
+
+    def reset_observed() -> bool:
+        return any(np.allclose(OBS.get(np.asarray(o.position), "object_pos"), expected, atol=1e-9) for o in probe.observations[n:])
+
+    # The reset publishes the new episode's first state at once (before any step), so that state
+    # arrives exactly; states published before the reset was handled may come first (a loaded
+    # machine: two did once), so the test waits for it rather than counting observations.
+    graph.spin_until(reset_observed, 5, "an observation of the world reset with seed 7")
 
 
 def test_a_reset_takes_a_tick_and_a_command_for_the_world_before_it_is_dropped(graph):
