@@ -137,3 +137,47 @@ def test_an_arrangement_in_lockstep_hands_over_between_cubes_as_the_plain_rollou
     values = [{v.key: v.value for v in s.values} for _, msg in BagReader(bag).decoded(rec.SAFETY) for s in msg.status
               if s.name == "safety_monitor/decision"]
     assert [v["decision"] for v in values] == list(row.rollout.monitor_decisions[0, steps])
+
+
+def test_a_lockstep_controller_is_ready_only_once_the_simulator_and_the_planner_are_heard(capfd):
+    """A goal or verdict sent before the controller's subscriptions match is lost, and a lockstep graph
+    then waits for ever: the controller says ready only once its inputs have publishers."""
+    import time
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseStamped
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from slim_core.recording import topics as rec
+    from slim_ros.hrl_controller import HrlControllerNode
+    from slim_ros.plumbing import chosen_executor, qos
+    from ros_support import overrides
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = chosen_executor()(context=context)
+    controller = HrlControllerNode(context=context, parameter_overrides=overrides({"lockstep": True, "policy_path": str(POLICY)}))
+    peer = rclpy.create_node("lockstep_peer", context=context)
+    executor.add_node(controller)
+
+    def ready_within(seconds: float) -> bool:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        return "hrl_controller ready" in capfd.readouterr().err
+
+    try:
+        peer.create_subscription(Float64MultiArray, rec.SKILL, lambda msg: None, qos(rec.SKILL))  # the executor
+        assert not ready_within(1.5)  # nobody publishes its inputs yet
+        for kind, topic in ((JointState, rec.OBSERVATION), (PoseStamped, rec.GOAL)):
+            peer.create_publisher(kind, topic, qos(topic))
+        assert not ready_within(1.0)  # the planner's verdicts are still unheard
+        peer.create_publisher(DiagnosticArray, rec.PLANNER_STATUS, qos(rec.PLANNER_STATUS))
+        assert ready_within(3.0)
+    finally:
+        executor.shutdown()
+        for node in (peer, controller):
+            node.destroy_node()
+        rclpy.shutdown(context=context)

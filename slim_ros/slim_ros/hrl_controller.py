@@ -94,16 +94,21 @@ class HrlControllerNode(Node):
         except (ValueError, FileNotFoundError) as error:
             self.unavailable = f"controller {controller!r} unavailable: {error}"
             self.reject(self.unavailable)
-        self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, self.reject), qos(rec.OBSERVATION))
-        self.create_subscription(PoseStamped, rec.GOAL, guarded(self.on_goal, self.reject), qos(rec.GOAL))
+        inputs = [
+            self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, self.reject), qos(rec.OBSERVATION)),
+            self.create_subscription(PoseStamped, rec.GOAL, guarded(self.on_goal, self.reject), qos(rec.GOAL)),
+            self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, guarded(self.on_planner_status, self.reject), qos(rec.PLANNER_STATUS)),
+        ]
         self.create_subscription(PathMsg, rec.WAYPOINTS, guarded(self.on_waypoints, self.reject), qos(rec.WAYPOINTS))
-        self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, guarded(self.on_planner_status, self.reject), qos(rec.PLANNER_STATUS))
         self.create_subscription(PathMsg, rec.PLAN, guarded(self.on_plan, self.reject), qos(rec.PLAN))
         if not lockstep:  # in lockstep the planner's verdict names the cube
             self.create_subscription(Int64, rec.ACTIVE_CUBE, guarded(self.on_active_cube, self.reject), qos(rec.ACTIVE_CUBE))
         self.description = f"{controller}, task {task}, K = {steps}" + (", lockstep" if lockstep else "") + (f" ({self.unavailable})" if self.unavailable else "")
-        # "ready" once the executor hears /slim/skill: a skill published before that would be lost.
-        ready_when_matched(self, [self.pub_skill], f"hrl_controller ready: {self.description}")
+        # "ready" once the executor hears /slim/skill: a skill published before that would be lost. In lockstep
+        # also once the simulator and the planner are heard: a goal or verdict sent before the match is lost,
+        # and the graph then waits for ever (a lockstep follow once stalled at its first state so; the
+        # launchers send the plan only after every node is ready).
+        ready_when_matched(self, [self.pub_skill, *(inputs if lockstep else [])], f"hrl_controller ready: {self.description}")
 
     def _load_policy(self, path: str) -> SkillPolicy:
         resolved = Path(path) if path else default_policy_path()
