@@ -10,6 +10,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 from std_msgs.msg import Int64
 
 from slim_core.recording import topics as rec
@@ -139,45 +140,53 @@ def test_an_arrangement_in_lockstep_hands_over_between_cubes_as_the_plain_rollou
     assert [v["decision"] for v in values] == list(row.rollout.monitor_decisions[0, steps])
 
 
-def test_a_lockstep_controller_is_ready_only_once_the_simulator_and_the_planner_are_heard(capfd):
-    """A goal or verdict sent before the controller's subscriptions match is lost, and a lockstep graph
-    then waits for ever: the controller says ready only once its inputs have publishers."""
+@pytest.mark.parametrize("node, listens, first, last", [
+    ("hrl_controller", "/slim/skill", ("/slim/observation", "/slim/goal"), "/slim/planner_status"),
+    ("skill_executor", "/slim/arm_command_request", ("/slim/observation",), "/slim/controller_status"),
+    ("safety_monitor", "/slim/arm_command", ("/slim/observation",), "/slim/arm_command_request"),
+])
+def test_a_lockstep_node_is_ready_only_once_what_it_answers_and_who_hears_it_are_matched(capfd, node, listens, first, last):
+    """A state, goal or verdict sent before a subscription matches is lost, and a lockstep graph then
+    waits for ever: each lockstep node says ready only once its inputs have publishers and its
+    output a subscriber (a lockstep follow once stalled at its first state: hrl_controller had
+    said ready on its output alone)."""
+    import importlib
     import time
 
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticArray
-    from geometry_msgs.msg import PoseStamped
-    from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64MultiArray
 
-    from slim_core.recording import topics as rec
-    from slim_ros.hrl_controller import HrlControllerNode
+    from slim_core.runtime.topics import LINKS
+    from slim_ros.composed import NODE_CLASSES
     from slim_ros.plumbing import chosen_executor, qos
+    from slim_ros.recorder import message_class
     from ros_support import overrides
 
+    module, cls = NODE_CLASSES[node]
     context = rclpy.Context()
     rclpy.init(context=context)
     executor = chosen_executor()(context=context)
-    controller = HrlControllerNode(context=context, parameter_overrides=overrides({"lockstep": True, "policy_path": str(POLICY)}))
+    subject = getattr(importlib.import_module(module), cls)(
+        context=context, parameter_overrides=overrides({"lockstep": True, "policy_path": str(POLICY)}))
     peer = rclpy.create_node("lockstep_peer", context=context)
-    executor.add_node(controller)
+    executor.add_node(subject)
+    kind = lambda topic: message_class(LINKS[topic].topic.msgtype)  # noqa: E731
 
     def ready_within(seconds: float) -> bool:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
-        return "hrl_controller ready" in capfd.readouterr().err
+        return f"{node} ready" in capfd.readouterr().err
 
     try:
-        peer.create_subscription(Float64MultiArray, rec.SKILL, lambda msg: None, qos(rec.SKILL))  # the executor
+        peer.create_subscription(kind(listens), listens, lambda msg: None, qos(listens))
         assert not ready_within(1.5)  # nobody publishes its inputs yet
-        for kind, topic in ((JointState, rec.OBSERVATION), (PoseStamped, rec.GOAL)):
-            peer.create_publisher(kind, topic, qos(topic))
-        assert not ready_within(1.0)  # the planner's verdicts are still unheard
-        peer.create_publisher(DiagnosticArray, rec.PLANNER_STATUS, qos(rec.PLANNER_STATUS))
+        for topic in first:
+            peer.create_publisher(kind(topic), topic, qos(topic))
+        assert not ready_within(1.0)  # one input still unheard
+        peer.create_publisher(kind(last), last, qos(last))
         assert ready_within(3.0)
     finally:
         executor.shutdown()
-        for node in (peer, controller):
-            node.destroy_node()
+        for each in (peer, subject):
+            each.destroy_node()
         rclpy.shutdown(context=context)

@@ -37,7 +37,7 @@ from slim_core.runtime.monitor import CLAMP, FORWARD, CommandWatchdog, Decision,
 from slim_core.runtime.sim_loop import ANSWER_WINDOW
 from slim_core.runtime.validation import InvalidMessage, StampOrder, StampPolicy, observation_parts
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import (Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, report_timings, run,
+from slim_ros.plumbing import (Reporter, SourceCheck, guarded, joy_to_action, parameter_declarer, qos, ready_when_matched, report_timings, run,
                                stamp_ns, to_msg)
 
 DECISION_STATUS = "safety_monitor/decision"
@@ -99,7 +99,7 @@ class SafetyMonitorNode(Node):
         self.observation_source = SourceCheck(self, rec.OBSERVATION, observation_source, StampPolicy(max_age_s=max_age_s))
         self.observation_source.subscription = self.create_subscription(
             JointState, rec.OBSERVATION, guarded(self.on_observation, self.failed), qos(rec.OBSERVATION))
-        self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
+        requests = self.create_subscription(Joy, rec.ARM_COMMAND_REQUEST, guarded(self.on_request, self.failed), qos(rec.ARM_COMMAND_REQUEST))
         if self.forecaster is not None:
             self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, self.failed), qos(rec.SKILL))
             # Fires as soon as the executor is free while a judgement ahead is in progress (cancelled otherwise):
@@ -110,7 +110,11 @@ class SafetyMonitorNode(Node):
             self.create_timer(1.0 / control_hz, guarded(self.on_watchdog, self.failed))
         holding = "lockstep: no watchdog" if lockstep else f"hold after {timeout_s:g} s without commands"
         ahead = f", judging ahead with {self.forecaster.policy.description}" if self.forecaster else ""
-        self.get_logger().info(f"safety_monitor ready: {holding}{ahead}")
+        ready = f"safety_monitor ready: {holding}{ahead}"
+        if lockstep:  # a state or request lost before the match would make the lockstep graph wait for ever
+            ready_when_matched(self, [self.observation_source.subscription, requests, self.pub_cmd], ready)
+        else:
+            self.get_logger().info(ready)
 
     def _forecaster(self, policy_path: str) -> SkillExecutor | None:
         import torch  # only for judging ahead: without it the monitor needs no torch

@@ -36,7 +36,7 @@ from slim_core.runtime.executor import SkillExecutor
 from slim_core.runtime.lockstep import Turn, Turns, observation_showing
 from slim_core.runtime.validation import InvalidMessage, StampPolicy, observation_parts
 from slim_core.world.world import WorldConfig
-from slim_ros.plumbing import Reporter, guarded, joy_to_action, parameter_declarer, qos, report_timings, run, stamp_ns, to_msg
+from slim_ros.plumbing import Reporter, guarded, joy_to_action, parameter_declarer, qos, ready_when_matched, report_timings, run, stamp_ns, to_msg
 
 
 _SENT_STAMPS = StampPolicy(max_age_s=1.0)  # a sent command only says what the robot plays next: any fresh one
@@ -73,16 +73,20 @@ class SkillExecutorNode(Node):
         self.report = Reporter(self)
         # A failing callback sends nothing: the monitor's watchdog then holds the arm.
         failed = lambda reason: self.reject(f"{reason} (no command sent: the monitor holds the arm)")  # noqa: E731
-        self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
+        observations = self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
         self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
         if self.executor_core.ahead is not None:
             self.create_subscription(Joy, rec.ARM_COMMAND, guarded(self.on_sent, failed), qos(rec.ARM_COMMAND))
-        if lockstep:
-            self.create_subscription(DiagnosticArray, rec.CONTROLLER_STATUS, guarded(self.on_controller_status, failed),
-                                     qos(rec.CONTROLLER_STATUS))
         if list(initial_skill) != [0.0]:
             self._select(initial_skill)
-        self.get_logger().info(f"skill_executor ready: {self.executor_core.policy.description}")
+        ready = f"skill_executor ready: {self.executor_core.policy.description}"
+        if lockstep:
+            verdicts = self.create_subscription(DiagnosticArray, rec.CONTROLLER_STATUS, guarded(self.on_controller_status, failed),
+                                                qos(rec.CONTROLLER_STATUS))
+            # A verdict or state lost before the match would make the lockstep graph wait for ever (hrl_controller's note).
+            ready_when_matched(self, [observations, verdicts, self.pub_cmd], ready)
+        else:
+            self.get_logger().info(ready)
 
     def _load_policy(self, path: str) -> SkillPolicy:
         path = Path(path) if path else default_policy_path()
