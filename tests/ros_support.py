@@ -5,7 +5,8 @@ endpoints, received messages), never fixed sleeps."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import rclpy
@@ -82,6 +83,25 @@ class Probe(Node):
     def statuses(self, node: str) -> list[str]:
         """Messages of every /diagnostics status published by ``node`` so far."""
         return [s.message for array in self.diagnostics for s in array.status if s.name == node]
+
+
+@contextmanager
+def private_rclpy() -> Iterator[tuple[object, object, list[Node]]]:
+    """An rclpy context of its own and slim's executor on it: yields (context, executor, nodes); every
+    node put in ``nodes`` is destroyed, after the executor's shutdown (``plumbing.run``'s order), at the end."""
+    from slim_ros.plumbing import chosen_executor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = chosen_executor()(context=context)
+    nodes: list[Node] = []
+    try:
+        yield context, executor, nodes
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 def float_array(values) -> Float64MultiArray:

@@ -136,13 +136,12 @@ def test_a_draining_node_serves_what_was_sent_just_before_its_stop_and_then_stop
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Int64
 
-    from slim_ros.plumbing import DRAIN_QUIET_S, _drain, chosen_executor
+    from slim_ros.plumbing import DRAIN_QUIET_S, _drain
+    from ros_support import private_rclpy
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = chosen_executor()(context=context)
-    sender, receiver = (rclpy.create_node(name, context=context) for name in ("drain_sender", "drain_receiver"))
-    try:
+    with private_rclpy() as (context, executor, nodes):
+        sender, receiver = (rclpy.create_node(name, context=context) for name in ("drain_sender", "drain_receiver"))
+        nodes += [sender, receiver]
         profile = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         got: list[int] = []
         receiver.create_subscription(Int64, "/drain_test", lambda msg: got.append(msg.data), profile)
@@ -158,11 +157,6 @@ def test_a_draining_node_serves_what_was_sent_just_before_its_stop_and_then_stop
         _drain(executor, 5.0)
         assert got == list(range(30))
         assert time.monotonic() - began < 1.0 + DRAIN_QUIET_S  # done when quiet, far inside its 5 s
-    finally:
-        executor.shutdown()
-        for node in (sender, receiver):
-            node.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def test_the_recorder_keeps_every_message_that_arrived_while_it_could_not_write(tmp_path):
@@ -172,17 +166,15 @@ def test_the_recorder_keeps_every_message_that_arrived_while_it_could_not_write(
     from geometry_msgs.msg import PoseArray
 
     from slim_core.recording import messages
-    from slim_ros.plumbing import _drain, chosen_executor, qos, to_msg
+    from slim_ros.plumbing import _drain, qos, to_msg
     from slim_ros.recorder import Recorder
-    from ros_support import overrides
+    from ros_support import overrides, private_rclpy
 
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = chosen_executor()(context=context)
-    recorder = Recorder(context=context, parameter_overrides=overrides(
-        {"output_dir": str(tmp_path / "bag"), "topics": [rec.OBJECT_POSES]}))
-    sender = rclpy.create_node("lag_sender", context=context)
-    try:
+    with private_rclpy() as (context, executor, nodes):
+        recorder = Recorder(context=context, parameter_overrides=overrides(
+            {"output_dir": str(tmp_path / "bag"), "topics": [rec.OBJECT_POSES]}))
+        sender = rclpy.create_node("lag_sender", context=context)
+        nodes += [sender, recorder]
         publisher = sender.create_publisher(PoseArray, rec.OBJECT_POSES, qos(rec.OBJECT_POSES))
         executor.add_node(recorder)
         for _ in range(200):  # until matched
@@ -194,12 +186,7 @@ def test_the_recorder_keeps_every_message_that_arrived_while_it_could_not_write(
         for stamp in sent:  # the recorder's executor does not run meanwhile
             publisher.publish(to_msg(PoseArray, messages.pose_array(stamp, np.array([[0.5, 0.0, 0.025, 1.0, 0.0, 0.0, 0.0]]))))
         _drain(executor, 5.0)
-    finally:
         recorder.close()
-        executor.shutdown()
-        for node in (sender, recorder):
-            node.destroy_node()
-        rclpy.shutdown(context=context)
     recorded = [stamp_ns(msg.header.stamp) for _, msg in BagReader(tmp_path / "bag").decoded(rec.OBJECT_POSES)]
     assert recorded == sent
 

@@ -157,27 +157,25 @@ def test_a_lockstep_node_is_ready_only_once_what_it_answers_and_who_hears_it_are
 
     from slim_core.runtime.topics import LINKS
     from slim_ros.composed import NODE_CLASSES
-    from slim_ros.plumbing import chosen_executor, qos
+    from slim_ros.plumbing import qos
     from slim_ros.recorder import message_class
-    from ros_support import overrides
+    from ros_support import overrides, private_rclpy
 
     module, cls = NODE_CLASSES[node]
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = chosen_executor()(context=context)
-    subject = getattr(importlib.import_module(module), cls)(
-        context=context, parameter_overrides=overrides({"lockstep": True, "policy_path": str(POLICY)}))
-    peer = rclpy.create_node("lockstep_peer", context=context)
-    executor.add_node(subject)
     kind = lambda topic: message_class(LINKS[topic].topic.msgtype)  # noqa: E731
+    with private_rclpy() as (context, executor, nodes):
+        subject = getattr(importlib.import_module(module), cls)(
+            context=context, parameter_overrides=overrides({"lockstep": True, "policy_path": str(POLICY)}))
+        peer = rclpy.create_node("lockstep_peer", context=context)
+        nodes += [peer, subject]
+        executor.add_node(subject)
 
-    def ready_within(seconds: float) -> bool:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        return f"{node} ready" in capfd.readouterr().err
+        def ready_within(seconds: float) -> bool:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            return f"{node} ready" in capfd.readouterr().err
 
-    try:
         peer.create_subscription(kind(listens), listens, lambda msg: None, qos(listens))
         assert not ready_within(1.5)  # nobody publishes its inputs yet
         for topic in first:
@@ -185,8 +183,3 @@ def test_a_lockstep_node_is_ready_only_once_what_it_answers_and_who_hears_it_are
         assert not ready_within(1.0)  # one input still unheard
         peer.create_publisher(kind(last), last, qos(last))
         assert ready_within(3.0)
-    finally:
-        executor.shutdown()
-        for each in (peer, subject):
-            each.destroy_node()
-        rclpy.shutdown(context=context)
