@@ -176,6 +176,19 @@ def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
     return RosGraph(context, executor, nodes, probe)
 
 
+def add_node(graph: RosGraph, name: str, params: dict[str, object]) -> Node:
+    """Create one more slim node (``start_graph``'s way) in a running graph."""
+    import importlib
+
+    from slim_ros.composed import NODE_CLASSES
+
+    module, cls = NODE_CLASSES[name]
+    node = getattr(importlib.import_module(module), cls)(context=graph.context, parameter_overrides=overrides(params))
+    graph.nodes[name] = node
+    graph.executor.add_node(node)
+    return node
+
+
 def policy_with_phi(path) -> str:
     """An untrained skill policy file that carries a phi, so the zero-shot controller can run."""
     import torch

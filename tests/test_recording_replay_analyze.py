@@ -243,6 +243,27 @@ def test_ros_style_bag_pairs_each_pose_with_the_latest_safety_verdict(tmp_path: 
     assert result["coverage"] == 3  # x 0.32, 0.47, 0.56 lie in three different cells
 
 
+def test_a_repeated_planner_status_is_one_step_of_the_plan(tmp_path: Path) -> None:
+    """A lockstep planner sends its verdict on a state again while the world waits on it: the same
+    stamp, the same values. It judged that state once, so it is one step."""
+    from slim_core.recording.analyze import plan_arrays_from_bag
+
+    ms = 1_000_000
+    with BagWriter(tmp_path / "ros") as bag:
+        bag.write(T.PLAN, messages.path(5 * ms, np.array([[0.6, 0.0, 0.025]])), 5 * ms)
+        verdicts = [(10, 0.50), (20, 0.52), (20, 0.52), (20, 0.52), (30, 0.55), (30, 0.55)]  # 20 and 30 ms repeated
+        for k, (at, x) in enumerate(verdicts):
+            stamp = at * ms
+            if k == 0 or verdicts[k - 1][0] != at:
+                bag.write(T.OBJECT_POSES, messages.pose_array(stamp, np.array([[x, 0.0, 0.025, 1, 0, 0, 0]])), stamp)
+            values = {"state": "active", "plan": 1, "pursued": 0, "pursued_cube": 0, "active_cube": 0}
+            bag.write(T.PLANNER_STATUS, messages.node_status(stamp, "waypoint_planner", messages.OK, "active", values), stamp + k)
+        bag.write(T.SAFETY, messages.safety(10 * ms, {"workspace": False}, False), 10 * ms)
+    run = plan_arrays_from_bag(BagReader(tmp_path / "ros"))
+    np.testing.assert_array_equal(run.object_positions[:, 0], [0.50, 0.52, 0.55])
+    np.testing.assert_array_equal(run.waypoint_index, [0, 0, 0])
+
+
 def test_the_viewed_hand_carries_the_recorded_tool_point(waypoint_run, tmp_path: Path) -> None:
     """The Panda drawn in Rerun is placed by forward kinematics of the recorded joint states; its
     hand, moved 0.1034 m along its own z axis (the model's TCP site), must land on the tool point

@@ -200,7 +200,8 @@ def test_a_failing_callback_holds_the_arm_and_is_reported(graph, monkeypatch):
     # Stamped as the executor stamps, with the state it answers (a later stamp would wait for its observation),
     # one the executor did not answer before it stopped.
     answered = graph.nodes["skill_executor"].answered
-    graph.spin_until(lambda: (monitor.observed_ns or 0) > (answered[0] if answered else 0), 5, "an observation not answered")
+    answered_ns = stamp_ns(answered[0].header.stamp) if answered else 0
+    graph.spin_until(lambda: (monitor.observed_ns or 0) > answered_ns, 5, "an observation not answered")
     request = probe.joy([0.5, 0, 0, 0, 0, 0])
     request.header.stamp.sec, request.header.stamp.nanosec = divmod(monitor.observed_ns, 1_000_000_000)
     probe.pub_request.publish(request)

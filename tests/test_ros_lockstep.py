@@ -77,6 +77,14 @@ def test_a_lockstep_simulator_waits_for_the_command_stamped_with_its_state_and_r
         publisher.publish(command(SIM_CLOCK_START_NS))
         graph.spin_until(lambda: stamp_ns(probe.observations[-1].header.stamp) > SIM_CLOCK_START_NS, 5, "one step")
         assert stamp_ns(probe.observations[-1].header.stamp) == SIM_CLOCK_START_NS + 50_000_000
+        # The same answer again (a node repeats it while the world waits): no second step, and no refusal.
+        report = graph.nodes["panda_sim"].report
+        refusals = len(probe.statuses("panda_sim")), report.suppressed  # (a repeated report is counted, not sent)
+        publisher.publish(command(SIM_CLOCK_START_NS))
+        stepped = len(probe.observations)
+        graph.spin_until(lambda: len(probe.observations) > stepped, 5, "the state it waits on, republished")
+        assert {stamp_ns(o.header.stamp) for o in probe.observations[stepped - 1:]} == {SIM_CLOCK_START_NS + 50_000_000}
+        assert (len(probe.statuses("panda_sim")), report.suppressed) == refusals
         # A reset takes a control period: its state has a stamp of its own, and is answered like any other
         # (it used to share the last state's stamp, which the lockstep nodes took as answered already).
         graph.spin_until(lambda: probe.pub_reset.get_subscription_count() >= 1, 5, "the simulator on /slim/reset")
@@ -140,16 +148,124 @@ def test_an_arrangement_in_lockstep_hands_over_between_cubes_as_the_plain_rollou
     assert [v["decision"] for v in values] == list(row.rollout.monitor_decisions[0, steps])
 
 
+LATE_STEPS = 30  # states judged in each run of the healing test
+
+
+def _follow_in_process(late: str | None) -> dict[int, np.ndarray]:
+    """A lockstep graph in this process follows a one-point Path with POLICY; ``late`` (a node name)
+    is created only once the message it should have answered first is out: that message is lost.
+    Returns the cube's position at each of the first LATE_STEPS states the planner judged, by stamp."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray
+    from nav_msgs.msg import Path
+
+    from slim_core.layout import OBS
+    from slim_core.recording import messages as m
+    from slim_ros.plumbing import qos, to_msg
+    from ros_support import add_node
+
+    lockstep, policy = {"lockstep": True, "use_sim_time": True}, {"policy_path": str(POLICY)}
+    params = {
+        "panda_sim": {"real_time_factor": 0.0, "seed": SEED, "episode_steps": 0, "lockstep": True, "publish_clock": True},
+        "waypoint_planner": {"waypoint_timeout_s": 10.0, "use_sim_time": True},
+        "hrl_controller": {**policy, **lockstep},
+        "skill_executor": {**policy, **lockstep},
+        "safety_monitor": {**policy, **lockstep},
+    }
+    graph = start_graph({name: p for name, p in params.items() if name != late})
+    try:
+        probe = graph.probe
+        cubes, judged, plans, skills_out = {}, [], [], []
+        probe.create_subscription(PoseArray, rec.OBJECT_POSES, lambda msg: cubes.setdefault(
+            stamp_ns(msg.header.stamp), m.pose_to_array(msg.poses[0])[:3]), qos(rec.OBJECT_POSES))
+
+        def on_planner(msg):
+            values = {v.key: v.value for v in msg.status[0].values}
+            plans.append(values.get("plan"))
+            if values.get("pursued", "None") != "None" and stamp_ns(msg.header.stamp) not in judged:
+                judged.append(stamp_ns(msg.header.stamp))  # a repeated verdict is the same step
+
+        probe.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, on_planner, qos(rec.PLANNER_STATUS))
+        probe.create_subscription(DiagnosticArray, rec.CONTROLLER_STATUS, lambda msg: skills_out.append(
+            int(next(v.value for v in msg.status[0].values if v.key == "skills_published"))), qos(rec.CONTROLLER_STATUS))
+        waypoints = probe.create_publisher(Path, rec.WAYPOINTS, qos(rec.WAYPOINTS))
+        graph.spin_until(lambda: waypoints.get_subscription_count() >= 1 and cubes, 10, "the planner and a first state")
+        start = OBS.get(graph.nodes["panda_sim"].loop.obs, "object_pos")
+        waypoints.publish(to_msg(Path, m.path(0, np.array([start + [0.1, 0.05, 0.0]]))))
+        missed = {  # the first message each node answers, once it is out
+            "hrl_controller": lambda: "1" in plans,  # the plan's start (its verdict carries the goal)
+            "skill_executor": lambda: any(skills_out),  # the controller's verdict with the first skill
+            "safety_monitor": lambda: probe.requests,  # the executor's first request
+        }
+        if late is not None:
+            graph.spin_until(missed[late], 20, f"the message {late} should have answered")
+            add_node(graph, late, params[late])
+        graph.spin_until(lambda: len(judged) >= LATE_STEPS, 60, f"{LATE_STEPS} states judged")
+        return {stamp: cubes[stamp] for stamp in judged[:LATE_STEPS]}
+    finally:
+        graph.shutdown()
+
+
+@pytest.fixture(scope="module")
+def followed_by_all():
+    return _follow_in_process(late=None)
+
+
+@pytest.mark.parametrize("late", ["hrl_controller", "skill_executor", "safety_monitor"])
+def test_a_lockstep_graph_heals_a_lost_message_and_follows_the_same_states(followed_by_all, late):
+    """The goal, verdict or request a node should have answered first is lost (the node was not
+    there yet): the simulator republishes the state it waits on, the planner repeats its verdict,
+    each node answers a repeated verdict or request again, and the graph goes on from that state as
+    if nothing had been lost (before, it waited for ever: a lockstep follow once stalled so)."""
+    healed = _follow_in_process(late)
+    assert list(healed) == list(followed_by_all)
+    for stamp, position in followed_by_all.items():
+        np.testing.assert_array_equal(healed[stamp], position)
+    first, last = (followed_by_all[s] for s in (min(followed_by_all), max(followed_by_all)))
+    assert np.linalg.norm(last - first) > 0.005  # the skills moved the cube: a comparison of something
+
+
+def test_a_lockstep_monitor_answers_a_repeated_request_with_the_same_command_judged_once():
+    from sensor_msgs.msg import JointState
+
+    from slim_core.recording import messages as m
+    from slim_core.world.world import PandaWorld, WorldConfig
+    from slim_ros.plumbing import to_msg
+
+    graph = start_graph({"safety_monitor": {"lockstep": True, "observation_source": "probe", "judge_ahead": False}})
+    try:
+        probe, monitor = graph.probe, graph.nodes["safety_monitor"]
+        world = PandaWorld(WorldConfig(), n_envs=1, seed=0)
+        obs = world.reset()[0]
+        graph.spin_until(lambda: probe.pub_request.get_subscription_count() >= 1
+                         and probe.pub_observation.get_subscription_count() >= 1, 10, "the monitor")
+        stamp = probe.stamp_ago_ns(0.0)
+        probe.pub_observation.publish(to_msg(JointState, m.observation(stamp, obs, world.gripper_state()[0])))
+        graph.spin_until(lambda: monitor.observed_ns == stamp, 5, "the observation")
+        request = probe.joy([0.4, -0.2, 0.1, 0, 0, 0.05])
+        request.header.stamp.sec, request.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        probe.pub_request.publish(request)
+        graph.spin_until(lambda: len(probe.commands) == 1, 5, "the command")
+        probe.pub_request.publish(request)  # the world still waits on the state: the command may have been lost
+        graph.spin_until(lambda: len(probe.commands) == 2, 5, "the command again")
+        assert probe.commands[1] == probe.commands[0] and stamp_ns(probe.commands[1].header.stamp) == stamp
+        decisions = [s for msg in probe.safety for s in msg.status if s.name == "safety_monitor/decision"]
+        assert len(decisions) == 1  # judged once
+        assert not probe.statuses("safety_monitor")  # no "out of order or replayed" refusal
+    finally:
+        graph.shutdown()
+
+
 @pytest.mark.parametrize("node, listens, first, last", [
-    ("hrl_controller", "/slim/skill", ("/slim/observation", "/slim/goal"), "/slim/planner_status"),
+    ("hrl_controller", "/slim/skill", ("/slim/observation",), "/slim/planner_status"),
     ("skill_executor", "/slim/arm_command_request", ("/slim/observation",), "/slim/controller_status"),
     ("safety_monitor", "/slim/arm_command", ("/slim/observation",), "/slim/arm_command_request"),
 ])
 def test_a_lockstep_node_is_ready_only_once_what_it_answers_and_who_hears_it_are_matched(capfd, node, listens, first, last):
-    """A state, goal or verdict sent before a subscription matches is lost, and a lockstep graph then
-    waits for ever: each lockstep node says ready only once its inputs have publishers and its
-    output a subscriber (a lockstep follow once stalled at its first state: hrl_controller had
-    said ready on its output alone)."""
+    """A state or verdict sent before a subscription matches is lost, and a lockstep graph then
+    waits a republish interval for it (before verdicts were repeated: for ever): each lockstep node
+    says ready only once its inputs have publishers and its output a subscriber (a lockstep follow
+    once stalled at its first state: hrl_controller had said ready on its output alone)."""
     import importlib
     import time
 

@@ -12,43 +12,53 @@ from slim_core.layout import OBS
 from test_ros_goals_core import IDENTITY, POINTS, ConstantSelector, observation
 
 
-def test_a_turn_waits_for_its_observation_and_every_message_its_verdict_counts():
+def test_a_turn_waits_for_its_observation_and_hands_out_the_message_its_verdict_carries():
     turns = Turns()
-    turns.verdict(10, 1, "active")  # the verdict overtook both its observation and its message
+    turns.verdict(10, 1, "z1", "active")  # the verdict overtook its observation
     assert list(turns.take()) == []
     turns.observe(10, observation(POINTS[0]))
-    assert list(turns.take()) == []
-    turns.message("z1")
     [turn] = turns.take()
-    assert (turn.stamp, turn.first, turn.messages, turn.verdict) == (10, True, ["z1"], "active")
+    assert (turn.stamp, turn.first, turn.message, turn.verdict) == (10, True, "z1", "active")
     np.testing.assert_array_equal(turn.observation, observation(POINTS[0]))
 
 
-def test_a_second_verdict_on_the_same_state_hands_out_messages_without_a_new_step():
+def test_a_second_verdict_on_the_same_state_hands_out_its_new_message_without_a_new_step():
     turns = Turns()
     turns.observe(10, observation(POINTS[0]))
     turns.verdict(10, 0)
     assert [t.first for t in turns.take()] == [True]
     turns.observe(10, observation(POINTS[1]))  # the state republished (or anything at or before it): ignored
-    turns.message("goal")
-    turns.verdict(10, 1)  # a plan started while the world waits
+    turns.verdict(10, 1, "goal")  # a plan started while the world waits
     [turn] = turns.take()
-    assert not turn.first and turn.messages == ["goal"]
+    assert not turn.first and turn.message == "goal"
     np.testing.assert_array_equal(turn.observation, observation(POINTS[0]))
 
 
-def test_turns_come_in_the_upstreams_order_and_extra_messages_wait_for_a_count():
+def test_a_repeated_verdict_is_a_turn_again_with_nothing_new_so_the_node_answers_again():
+    """The planner repeats its verdict while the world waits on a state (a message on the way was
+    lost): each node downstream takes the turn again and sends the same answer again."""
+    turns = Turns()
+    for stamp in (10, 20):
+        turns.observe(stamp, observation(POINTS[0]))
+    turns.verdict(10, 1, "a")
+    turns.verdict(10, 1, "a")  # repeated
+    turns.verdict(20, 1, "a")
+    turns.verdict(20, 1, "a")
+    assert [(t.stamp, t.first, t.message) for t in turns.take()] == [(10, True, "a"), (10, False, None), (20, True, None), (20, False, None)]
+    turns.verdict(10, 1, "a")  # a late repeat about an older state: taken at the current one, nothing new
+    assert [(t.stamp, t.first, t.message) for t in turns.take()] == [(20, False, None)]
+
+
+def test_after_a_lost_verdict_or_joining_late_the_latest_message_counts():
     turns = Turns()
     for stamp in (10, 20, 30):
         turns.observe(stamp, observation(POINTS[0]))
-    turns.message("a")
-    turns.message("b")  # e.g. a user's message on the same topic: handed out at the next verdict
-    turns.verdict(20, 1)
-    turns.verdict(30, 1)
-    assert [(t.stamp, t.messages) for t in turns.take()] == [(20, ["a"]), (30, [])]
+    turns.verdict(10, 4, "d")  # joined late: four goals were sent before it heard the planner
+    turns.verdict(30, 6, "f")  # the verdict on 20 (counting "e") was lost
+    assert [(t.stamp, t.first, t.message) for t in turns.take()] == [(10, True, "d"), (30, True, "f")]
     turns.observe(20, observation(POINTS[1]))  # older than the current state: ignored
-    turns.verdict(30, 2)
-    assert [(t.stamp, t.first, t.messages) for t in turns.take()] == [(30, False, ["b"])]
+    turns.verdict(30, 6, "f")
+    assert [(t.stamp, t.first, t.message) for t in turns.take()] == [(30, False, None)]
 
 
 def test_the_lockstep_controller_chooses_for_a_new_goal_on_the_observation_itself_and_does_not_stop_at_it():

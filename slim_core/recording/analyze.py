@@ -100,7 +100,9 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
     stamped with the state it judged, which it judges when it answers that state's command, as
     a plain-Python run's I(s') after the step); a step whose state no command answered (a plan's
     last, usually) takes the latest verdict before it, steps before the first verdict that one.
-    A plan never spans a world reset (the planner ends it), so no path is joined across one.
+    A plan never spans a world reset (the planner ends it), so no path is joined across one. A
+    status that came again for a state already judged (the planner repeats its verdict while a
+    lockstep world waits on that state) is that step once.
     """
     bag.require([T.PLANNER_STATUS, T.PLAN, T.OBJECT_POSES, T.SAFETY])
     steps = []  # (judged stamp, plan, pursued point, cube)
@@ -109,7 +111,9 @@ def plan_arrays_from_bag(bag: BagReader, plan: int | None = None) -> RunArrays:
         if values.get("pursued", "None") != "None":
             # pursued_cube: the cube of that step (bags before 2026-12-22 have only active_cube, the next step's)
             cube = values.get("pursued_cube", values["active_cube"])
-            steps.append((messages.stamp_to_ns(msg.header.stamp), int(values["plan"]), int(values["pursued"]), int(cube)))
+            step = (messages.stamp_to_ns(msg.header.stamp), int(values["plan"]), int(values["pursued"]), int(cube))
+            if not steps or step[:2] != steps[-1][:2]:
+                steps.append(step)
     if not steps:
         raise BagError(f"{bag.mcap_path}: {T.PLANNER_STATUS} shows no step of an active plan")
     plan = steps[-1][1] if plan is None else plan

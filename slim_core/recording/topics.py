@@ -128,11 +128,13 @@ RUNTIME_TOPICS: dict[str, Topic] = {
               "the plan the planner accepted, point by point (for an arrangement: every cube's path, in order)"),
         Topic(PLANNER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "waypoint_planner",
               "state (idle, active, reached, failed), current waypoint, points reached, missed points, max distance, "
-              "goals published, the point and cube judged (pursued, pursued_cube) and the next step's cube "
-              "(active_cube); stamped with the cube poses judged"),
+              "goals published and the current goal (goal), the point and cube judged (pursued, pursued_cube) and "
+              "the next step's cube (active_cube); stamped with the cube poses judged, sent again when the same "
+              "poses come again (a lockstep world that still waits)"),
         Topic(CONTROLLER_STATUS, "diagnostic_msgs/msg/DiagnosticArray", _STREAM, "control rate", "hrl_controller",
               "state (idle, active, reached, failed), distance to the goal, current skill z, skills published "
-              "(lockstep: and the cube it observed the state with, active_cube); stamped with the observation answered"),
+              "(lockstep: and the cube it observed the state with, active_cube; sent again on a repeated planner "
+              "verdict); stamped with the observation answered"),
     )
 }
 MSGTYPES: tuple[str, ...] = tuple(sorted({t.msgtype for t in (*TOPICS.values(), *RUNTIME_TOPICS.values())}))

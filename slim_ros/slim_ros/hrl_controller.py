@@ -12,8 +12,10 @@ next goal, as in lockstep and in ``slim eval trajectories`` (a stop at each poin
 or more until the next goal came: 15 steps without a command in one 15 s bench window).
 
 With ``lockstep`` it answers each observation only once the planner's verdict on it (its status,
-stamped with the state it judged) and every goal that verdict counts are in, and stamps its own
-status with that state and the number of skills it has published (``slim_core.runtime.lockstep``).
+stamped with the state it judged) is in, takes a new goal from that verdict (not from /slim/goal:
+a lost goal message cannot stall the graph), and stamps its own status with that state, the
+number of skills it has published and the latest of them; a verdict that comes again is answered
+again (``slim_core.runtime.lockstep``).
 In a world of several cubes it observes each state with the cube the planner names: the verdict's
 in lockstep, in real time the last one on /slim/active_cube (the planner sends it just before the
 goal of a handover, so the new cube's first skill is chosen for the new cube).
@@ -24,6 +26,7 @@ the node reports why on /diagnostics and refuses goals with that reason.
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -96,18 +99,19 @@ class HrlControllerNode(Node):
             self.reject(self.unavailable)
         inputs = [
             self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, self.reject), qos(rec.OBSERVATION)),
-            self.create_subscription(PoseStamped, rec.GOAL, guarded(self.on_goal, self.reject), qos(rec.GOAL)),
             self.create_subscription(DiagnosticArray, rec.PLANNER_STATUS, guarded(self.on_planner_status, self.reject), qos(rec.PLANNER_STATUS)),
         ]
+        if not lockstep:  # in lockstep the planner's verdicts carry the goals
+            self.create_subscription(PoseStamped, rec.GOAL, guarded(self.on_goal, self.reject), qos(rec.GOAL))
         self.create_subscription(PathMsg, rec.WAYPOINTS, guarded(self.on_waypoints, self.reject), qos(rec.WAYPOINTS))
         self.create_subscription(PathMsg, rec.PLAN, guarded(self.on_plan, self.reject), qos(rec.PLAN))
         if not lockstep:  # in lockstep the planner's verdict names the cube
             self.create_subscription(Int64, rec.ACTIVE_CUBE, guarded(self.on_active_cube, self.reject), qos(rec.ACTIVE_CUBE))
         self.description = f"{controller}, task {task}, K = {steps}" + (", lockstep" if lockstep else "") + (f" ({self.unavailable})" if self.unavailable else "")
         # "ready" once the executor hears /slim/skill: a skill published before that would be lost. In lockstep
-        # also once the simulator and the planner are heard: a goal or verdict sent before the match is lost,
-        # and the graph then waits for ever (a lockstep follow once stalled at its first state so; the
-        # launchers send the plan only after every node is ready).
+        # also once the simulator and the planner are heard: a verdict sent before the match is lost, and the
+        # graph then waits a republish interval for it (a lockstep follow once stalled at its first state so,
+        # before verdicts were repeated; the launchers send the plan only after every node is ready).
         ready_when_matched(self, [self.pub_skill, *(inputs if lockstep else [])], f"hrl_controller ready: {self.description}")
 
     def _load_policy(self, path: str) -> SkillPolicy:
@@ -118,25 +122,22 @@ class HrlControllerNode(Node):
 
     # ------------------------------------------------------------------ callbacks
     def on_goal(self, msg: PoseStamped) -> None:
-        goal = self.validated_goal(msg)
-        if self.turns is not None:
-            self.turns.message(goal)  # a rejected goal counts too: the planner's count is of messages
-            self.take_turns()
-        elif goal is not None:
+        pose = m.pose_to_array(msg.pose)
+        goal = self.validated_goal(pose[:3], pose[3:], msg.header.frame_id, stamp_ns(msg.header.stamp))
+        if goal is not None:
             self.publish_skill(self.loop.set_goal(goal))
 
-    def validated_goal(self, msg: PoseStamped) -> Goal | None:
+    def validated_goal(self, position, orientation, frame_id: str, stamped_ns: int) -> Goal | None:
         if self.loop is None:
             self.reject(f"rejected goal: {self.unavailable}")
             return None
         try:
-            pose = m.pose_to_array(msg.pose)
-            goal = validate_goal(pose[:3], pose[3:], frame_id=msg.header.frame_id, stamp_ns=stamp_ns(msg.header.stamp),
+            goal = validate_goal(position, orientation, frame_id=frame_id, stamp_ns=stamped_ns,
                                  now_ns=self.get_clock().now().nanoseconds, rules=self.rules)
         except ValueError as error:  # InvalidMessage included
             self.reject(f"rejected goal: {error}")
             return None
-        self.goal_stamp_ns = stamp_ns(msg.header.stamp) or self.get_clock().now().nanoseconds
+        self.goal_stamp_ns = stamped_ns or self.get_clock().now().nanoseconds
         return goal
 
     def on_waypoints(self, msg: PathMsg) -> None:
@@ -148,7 +149,7 @@ class HrlControllerNode(Node):
         if self.turns is not None:
             cube = values.get("active_cube")
             verdict = (values.get("state"), int(cube) if cube is not None else None)
-            self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("goals_published", 0)), verdict)
+            self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("goals_published", 0)), values.get("goal"), verdict)
             self.take_turns()
         else:
             self.follow_planner(values.get("state"))
@@ -205,7 +206,10 @@ class HrlControllerNode(Node):
             self.take_turn(turn)
 
     def take_turn(self, turn: Turn) -> None:
-        goals = [goal for goal in turn.messages if goal is not None]
+        # The verdict's goal: the planner's own, validated as a /slim/goal message would be (unstamped: the
+        # verdict is about state t, whenever it came; the planner's goals have the identity orientation).
+        goal = None if turn.message is None else self.validated_goal(json.loads(turn.message), m.IDENTITY_QUAT, self.rules.frames[0], 0)
+        goals = [] if goal is None else [goal]
         planner_state, self.turn_cube = turn.verdict
         for skill in self.loop.turn(observation_showing(turn.observation, self.turn_cube), turn.first, goals):
             self.publish_skill(skill)

@@ -10,7 +10,8 @@ last observation arrives, or after one control period (wall time) without one.
 With ``lockstep`` (``slim_core.runtime.lockstep``; needs ``publish_clock``) it steps only on the
 command stamped with the current state's time, however long that takes, never on its own (no
 holds before a plan starts), and republishes the state it waits on every
-``LOCKSTEP_REPUBLISH_S`` so nodes that joined later get it.
+``LOCKSTEP_REPUBLISH_S``, so nodes that joined later get it and a lost answer is sent again; an
+answer that comes again for a state already stepped is dropped without a word.
 """
 
 from __future__ import annotations
@@ -129,6 +130,8 @@ class PandaSim(Node):
             if stamp_ns(msg.header.stamp) < self.episode_start_ns:
                 raise InvalidMessage(f"stamped {stamp_ns(msg.header.stamp)} ns, before this episode's first state "
                                      f"({self.episode_start_ns} ns): computed for the world before its reset")
+            if self.lockstep and self.state_ns is not None and stamp_ns(msg.header.stamp) < self.state_ns:
+                return  # the answer to a state already stepped, sent again while it was on its way
             if self.lockstep and stamp_ns(msg.header.stamp) != self.state_ns:
                 raise InvalidMessage("lockstep: not the answer to the current state")
             self.command_source.admit(stamp_ns(msg.header.stamp), now)  # last: a refused command sets no order

@@ -15,7 +15,8 @@ skill's at once; an observation or a request that comes in first has it finished
 
 With ``lockstep`` (``slim_core.runtime.lockstep``) a request waits for its observation even before
 the first one, a republished observation is taken once, and no watchdog holds are sent: the
-simulator waits for the answer.
+simulator waits for the answer. A request that comes again for the state last judged (the world
+still waits on it: the command may have been lost) is answered with the same command, not judged again.
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ class SafetyMonitorNode(Node):
             except InvalidMessage as error:  # skill_executor refuses it too, and says so
                 self.get_logger().warning(f"initial_skill not used for judging ahead: {error}")
         self.last_sent: tuple[int, object] | None = None  # (stamp of the state judged, the command sent for it)
+        self.sent: Joy | None = None  # the last command published
         self.judging = None  # the judgement ahead in progress (its remaining slices), or None
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
@@ -160,9 +162,14 @@ class SafetyMonitorNode(Node):
             self.judge(*request)
 
     def on_request(self, msg: Joy) -> None:
+        stamp = stamp_ns(msg.header.stamp)
+        if self.lockstep and self.sent is not None and stamp_ns(self.sent.header.stamp) == stamp:
+            self.pub_cmd.publish(self.sent)  # asked again: the world still waits on that state
+            return
+        if self.lockstep and self.waiting_request is not None and self.waiting_request[0] == stamp:
+            return  # asked again before its observation came: it is judged once, when that does
         self.finish_judging()
         now = self.now_ns()
-        stamp = stamp_ns(msg.header.stamp)
         try:
             action = joy_to_action(msg, now, self.frames, self.stamp_policy)
             self.request_order.check(stamp)
@@ -275,7 +282,8 @@ class SafetyMonitorNode(Node):
         return self.observed_ns if self.observed_ns is not None else now
 
     def send(self, stamp: int, action, frame_id: str | None = None) -> None:
-        self.pub_cmd.publish(to_msg(Joy, m.arm_command(stamp, action, frame_id or self.frames[0])))
+        self.sent = to_msg(Joy, m.arm_command(stamp, action, frame_id or self.frames[0]))
+        self.pub_cmd.publish(self.sent)
 
     def failed(self, reason: str) -> None:
         """A callback raised: hold the arm and say so."""

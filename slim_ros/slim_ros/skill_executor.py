@@ -9,13 +9,16 @@ sent (/slim/arm_command) and the state it leads to (``SkillExecutor.prepare``), 
 that state is observed.
 
 With ``lockstep`` it answers observation t only once the controller's verdict on t (its status,
-stamped t) and every skill that verdict counts are in, and stamps the command t, the time of the
-state it answers (``slim_core.runtime.lockstep``); it observes t with the cube that verdict names
-(a handover's next cube, from the cubes' states in the observation message).
+stamped t) is in, takes a new skill from that verdict (not from /slim/skill: a lost skill message
+cannot stall the graph), and stamps the command t, the time of the state it answers
+(``slim_core.runtime.lockstep``); a verdict on t that comes again (the world still waits on t)
+sends the same command again. It observes t with the cube that verdict names (a handover's next
+cube, from the cubes' states in the observation message).
 """
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
@@ -63,8 +66,7 @@ class SkillExecutorNode(Node):
                              floating_point_range=[FloatingPointRange(from_value=1.0, to_value=500.0)])
         self.inference_s: list[float] = []
         self.turns = Turns() if lockstep else None
-        self.answered_ns: int | None = None  # lockstep: the latest state a command was sent for
-        self.answered: tuple[int, object, object] | None = None  # (stamp, observation, gripper state) of the last command
+        self.answered: tuple[Joy, object, object] | None = None  # the last command sent, its observation and gripper state
 
         torch.set_num_threads(torch_threads)
         ahead = OneStepAhead.for_world(WorldConfig(control_hz=control_hz)) if act_ahead and not lockstep else None
@@ -74,7 +76,8 @@ class SkillExecutorNode(Node):
         # A failing callback sends nothing: the monitor's watchdog then holds the arm.
         failed = lambda reason: self.reject(f"{reason} (no command sent: the monitor holds the arm)")  # noqa: E731
         observations = self.create_subscription(JointState, rec.OBSERVATION, guarded(self.on_observation, failed), qos(rec.OBSERVATION))
-        self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
+        if not lockstep:  # in lockstep the controller's verdicts carry the skills
+            self.create_subscription(Float64MultiArray, rec.SKILL, guarded(self.on_skill, failed), qos(rec.SKILL))
         if self.executor_core.ahead is not None:
             self.create_subscription(Joy, rec.ARM_COMMAND, guarded(self.on_sent, failed), qos(rec.ARM_COMMAND))
         if list(initial_skill) != [0.0]:
@@ -98,16 +101,13 @@ class SkillExecutorNode(Node):
         return SkillPolicy.untrained(seed=0)
 
     def on_skill(self, msg: Float64MultiArray) -> None:
-        if self.turns is None:
-            self._select(msg.data)
-            return
-        self.turns.message(msg.data)
-        self.take_turns()
+        self._select(msg.data)
 
     def on_controller_status(self, msg: DiagnosticArray) -> None:
         values = {v.key: v.value for s in msg.status for v in s.values}
         cube = values.get("active_cube", "None")
-        self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("skills_published", 0)), None if cube == "None" else int(cube))
+        skill = values.get("skill", "[]")  # the controller's latest skill; none: it sent the stop (an empty z)
+        self.turns.verdict(stamp_ns(msg.header.stamp), int(values.get("skills_published", 0)), skill, None if cube == "None" else int(cube))
         self.take_turns()
 
     def _select(self, values) -> None:
@@ -138,25 +138,27 @@ class SkillExecutorNode(Node):
             self.take_turn(turn)
 
     def take_turn(self, turn: Turn) -> None:
-        for values in turn.messages:
-            self._select(values)
-        if turn.stamp != self.answered_ns and self.answer(observation_showing(turn.observation, turn.verdict), turn.stamp):
-            self.answered_ns = turn.stamp
+        if turn.message is not None:
+            self._select(json.loads(turn.message))
+        if self.answered is not None and stamp_ns(self.answered[0].header.stamp) == turn.stamp:
+            self.pub_cmd.publish(self.answered[0])  # the verdict again: the world still waits, the command may have been lost
+            return
+        self.answer(observation_showing(turn.observation, turn.verdict), turn.stamp)
 
-    def answer(self, values, stamp: int, gripper=None) -> bool:
-        """Publish the command for an observation, stamped ``stamp``; False while no skill runs."""
+    def answer(self, values, stamp: int, gripper=None) -> None:
+        """Publish the command for an observation, stamped ``stamp``; nothing while no skill runs."""
         began = time.perf_counter()
         action = self.executor_core.act(values, gripper)
         if action is None:
-            return False
-        self.pub_cmd.publish(to_msg(Joy, arm_command(stamp, action, self.frame_id)))
+            return
+        msg = to_msg(Joy, arm_command(stamp, action, self.frame_id))
+        self.pub_cmd.publish(msg)
         self.inference_s.append(time.perf_counter() - began)
-        self.answered = (stamp, values, gripper)
-        return True
+        self.answered = (msg, values, gripper)
 
     def on_sent(self, msg: Joy) -> None:
         """The monitor's command for the last observation answered: compute the next one now."""
-        if self.answered is None or stamp_ns(msg.header.stamp) != self.answered[0]:
+        if self.answered is None or stamp_ns(msg.header.stamp) != stamp_ns(self.answered[0].header.stamp):
             return  # a watchdog hold, or the answer to an older observation
         try:
             sent = joy_to_action(msg, self.get_clock().now().nanoseconds, (msg.header.frame_id,), _SENT_STAMPS)

@@ -7,9 +7,11 @@ Path is for; refused while a plan runs, whose cube is then named again), every c
 each control step and the simulator's episode counter (/slim/episode: a change fails the running plan). Publishes each accepted plan on /slim/plan, /slim/goal and /slim/active_cube when
 they change, and its progress on /slim/planner_status after every control step, stamped with
 the cube poses it judged, and once more when a plan starts or is cancelled (stamped with the last
-cube poses, judging nothing): each status counts the goals published so far, which is how a
-lockstep hrl_controller knows which goals follow which state (``slim_core.runtime.lockstep``).
-The same cube poses again (lockstep's republished state) are judged once.
+cube poses, judging nothing): each status counts the goals published so far and carries the
+current one, which is how a lockstep hrl_controller knows which goal follows which state
+(``slim_core.runtime.lockstep``). The same cube poses again (lockstep's republished state, which
+the world waits on) are judged once, and the last status is sent again: the verdict the graph
+waits for may be the message that was lost.
 Rejected input goes to /diagnostics with the reason; a running plan is not disturbed by it.
 """
 
@@ -58,6 +60,7 @@ class WaypointPlannerNode(Node):
         self.goals_published = 0
         self.published_goal: tuple[int, tuple[float, ...]] | None = None
         self.published_cube: int | None = None
+        self.last_status: DiagnosticArray | None = None
 
         self.pub_plan = self.create_publisher(Path, rec.PLAN, qos(rec.PLAN))
         self.pub_goal = self.create_publisher(PoseStamped, rec.GOAL, qos(rec.GOAL))
@@ -121,7 +124,8 @@ class WaypointPlannerNode(Node):
             return
         stamp = stamp_ns(msg.header.stamp)
         if stamp == self.cubes_stamp and np.array_equal(cubes, self.cubes):
-            return  # the same state again: judged once
+            self.pub_status.publish(self.last_status)  # the same state again: judged once, its verdict repeated
+            return
         state = self.loop.state
         try:
             self.loop.step(cubes)
@@ -187,10 +191,13 @@ class WaypointPlannerNode(Node):
         if judged_stamp_ns is None:  # no cube poses yet: no state to speak of
             return
         status = {**self.loop.status(), "goals_published": self.goals_published}
+        if self.loop.goal is not None:  # the goal itself: a lockstep controller that lost its message needs it
+            status["goal"] = self.loop.goal.tolist()
         level = _LEVEL.get(self.loop.state, m.OK)
         text = f"{status.pop('state')}: {status.pop('reason')}"
-        self.pub_status.publish(to_msg(DiagnosticArray, m.node_status(judged_stamp_ns, self.get_name(), level, text,
-                                                                       {"state": self.loop.state, **status})))
+        self.last_status = to_msg(DiagnosticArray, m.node_status(judged_stamp_ns, self.get_name(), level, text,
+                                                                  {"state": self.loop.state, **status}))
+        self.pub_status.publish(self.last_status)
 
     def reject(self, reason: str) -> None:
         self.get_logger().error(reason)
