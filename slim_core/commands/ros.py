@@ -238,8 +238,9 @@ def follow(args: argparse.Namespace) -> int:
         print(f"slim ros follow: {error}", file=sys.stderr)
         return 1
     # Every node alive a moment longer, so what was sent for the plan's last steps reaches the recorder:
-    # a node stopped at once drops what it has not delivered yet (a fresh-clone test run's bag once lacked
-    # one step's /slim/object_poses). In lockstep the world waits after the plan, so nothing else is recorded.
+    # a node stopped at once drops what it has not delivered yet. (A fresh-clone test run's bag once lacked
+    # one step's /slim/object_poses; the recorder's shallow queues, deepened since, were the likelier cause.)
+    # In lockstep the world waits after the plan: only its republished last state and repeated verdicts follow.
     time.sleep(SETTLE_BEFORE_STOP_S)
     graph.stop()
     from slim_core.recording.analyze import arrangement_metrics_of_plan, format_table, plan_arrays_from_bag, run_metrics
