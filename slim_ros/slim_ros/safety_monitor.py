@@ -93,7 +93,7 @@ class SafetyMonitorNode(Node):
             except InvalidMessage as error:  # skill_executor refuses it too, and says so
                 self.get_logger().warning(f"initial_skill not used for judging ahead: {error}")
         self.last_sent: tuple[int, object] | None = None  # (stamp of the state judged, the command sent for it)
-        self.sent: Joy | None = None  # the last command published
+        self.command_msg: Joy | None = None  # the last command published (lockstep: the answer to a repeated request)
         self.judging = None  # the judgement ahead in progress (its remaining slices), or None
 
         self.pub_cmd = self.create_publisher(Joy, rec.ARM_COMMAND, qos(rec.ARM_COMMAND))
@@ -163,8 +163,8 @@ class SafetyMonitorNode(Node):
 
     def on_request(self, msg: Joy) -> None:
         stamp = stamp_ns(msg.header.stamp)
-        if self.lockstep and self.sent is not None and stamp_ns(self.sent.header.stamp) == stamp:
-            self.pub_cmd.publish(self.sent)  # asked again: the world still waits on that state
+        if self.lockstep and self.command_msg is not None and stamp_ns(self.command_msg.header.stamp) == stamp:
+            self.pub_cmd.publish(self.command_msg)  # asked again: the world still waits on that state
             return
         if self.lockstep and self.waiting_request is not None and self.waiting_request[0] == stamp:
             return  # asked again before its observation came: it is judged once, when that does
@@ -282,8 +282,8 @@ class SafetyMonitorNode(Node):
         return self.observed_ns if self.observed_ns is not None else now
 
     def send(self, stamp: int, action, frame_id: str | None = None) -> None:
-        self.sent = to_msg(Joy, m.arm_command(stamp, action, frame_id or self.frames[0]))
-        self.pub_cmd.publish(self.sent)
+        self.command_msg = to_msg(Joy, m.arm_command(stamp, action, frame_id or self.frames[0]))
+        self.pub_cmd.publish(self.command_msg)
 
     def failed(self, reason: str) -> None:
         """A callback raised: hold the arm and say so."""
