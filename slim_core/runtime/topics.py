@@ -36,7 +36,7 @@ GRAPH: tuple[Link, ...] = (
     Link(_topic(rec.OBJECT_POSE), (SIM,), (RECORDER,)),
     Link(_topic(rec.OBJECT_POSES), (SIM,), (PLANNER, RECORDER)),
     Link(_topic(rec.CLOCK), (SIM,), (RECORDER,)),
-    Link(_topic(rec.SKILL), (CONTROLLER, "user"), (EXECUTOR, MONITOR, RECORDER)),
+    Link(_topic(rec.SKILL), (CONTROLLER, "user"), (EXECUTOR, MONITOR, RECORDER)),  # the executor in real time (lockstep: the controller's status carries z)
     Link(_topic(rec.ARM_COMMAND_REQUEST), (EXECUTOR,), (MONITOR, RECORDER)),
     Link(_topic(rec.ARM_COMMAND), (MONITOR,), (SIM, EXECUTOR, RECORDER)),
     Link(_topic(rec.SAFETY), (MONITOR,), (RECORDER,)),
@@ -45,7 +45,7 @@ GRAPH: tuple[Link, ...] = (
     Link(_topic(rec.EPISODE), (SIM,), (PLANNER, RECORDER)),
     Link(_topic(rec.WAYPOINTS), ("user",), (PLANNER, CONTROLLER, RECORDER)),
     Link(_topic(rec.ARRANGEMENT), ("user",), (PLANNER, RECORDER)),
-    Link(_topic(rec.GOAL), (PLANNER, "user"), (CONTROLLER, RECORDER)),
+    Link(_topic(rec.GOAL), (PLANNER, "user"), (CONTROLLER, RECORDER)),  # the controller in real time (lockstep: the planner's status carries it)
     Link(_topic(rec.ACTIVE_CUBE), (PLANNER, "user"), (SIM, PLANNER, CONTROLLER, RECORDER)),  # the planner: a user's choice; the controller in real time
     Link(_topic(rec.PLAN), (PLANNER,), (CONTROLLER, RECORDER)),  # the controller: a plan starts
     Link(_topic(rec.PLANNER_STATUS), (PLANNER,), (CONTROLLER, RECORDER)),
