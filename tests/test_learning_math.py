@@ -100,6 +100,10 @@ def test_batch_normalization_and_sum_of_advantages():
     # The point of normalizing: a reward's scale does not decide its weight.
     torch.testing.assert_close(combine_advantages([a, 1000.0 * b], [1.0, 1.0]), combined)
     torch.testing.assert_close(combine_advantages([a, b], [1.0, 0.0]), batch_normalize(a))
+    # Normalized once (scaled_reward_sum): a + b = (11, 12, 13, 34), mean 17.5, std sqrt((42.25 + 30.25 + 20.25 + 272.25) / 4) = 9.5525
+    torch.testing.assert_close(combine_advantages([a, b], [1.0, 1.0], each=False),
+                               torch.tensor([-6.5, -5.5, -4.5, 16.5]) / 9.5525, atol=1e-4, rtol=0)
+    assert not torch.allclose(combine_advantages([a, 1000.0 * b], [1.0, 1.0], each=False), combine_advantages([a, b], [1.0, 1.0], each=False))
 
 
 def _random_rollout(steps: int = 8, n_envs: int = 4, seed: int = 0) -> Rollout:
@@ -123,6 +127,28 @@ def test_slim_combined_advantage_is_sum_of_normalized_critic_advantages():
     advantages = {name: torch.randn(8, 4) * scale for name, scale in zip(algo.config.critic_names, (100.0, 0.01, 1.0))}
     expected = sum(batch_normalize(a) for a in advantages.values())
     torch.testing.assert_close(algo.combined_advantage(advantages, rollout), expected)
+
+
+def test_scaled_reward_sum_scales_every_critics_reward_and_normalizes_the_advantages_sum_once():
+    """slim_nr's weighting with three critics: each reward term divided by its running std before its
+    critic sees it, the raw advantages summed, the sum normalized."""
+    small = dict(n_envs=4, rollout_steps=8, minibatches=2, phi_minibatches=2)
+    config = get_config("slim", **small, scaled_reward_sum=True)
+    algo = MultiCriticPPO(config)
+    g = torch.Generator().manual_seed(1)
+    rewards = {"reach": 100.0 + 50.0 * torch.randn(8, 4, generator=g), "discovery": 0.01 * torch.randn(8, 4, generator=g),
+               "safety": -(torch.rand(8, 4, generator=g) < 0.2).float()}
+    scaled = algo.critic_rewards(rewards)
+    for name, reward in rewards.items():
+        std = float(algo.reward_scales[name].std)
+        torch.testing.assert_close(scaled[name][0], reward / std)
+        assert 0.95 < float(reward.std(unbiased=False)) / std < 1.05, name  # one batch in: about the batch's std
+    for name, (reward, _) in MultiCriticPPO(get_config("slim", **small)).critic_rewards(rewards).items():
+        torch.testing.assert_close(reward, rewards[name])  # the paper's SLIM: rewards as they are
+    advantages = {name: torch.randn(8, 4, generator=g) * scale for name, scale in zip(config.critic_names, (100.0, 0.01, 1.0))}
+    torch.testing.assert_close(algo.combined_advantage(advantages, _random_rollout()), batch_normalize(sum(advantages.values())))
+    with pytest.raises(ValueError, match="scaled_reward_sum"):
+        get_config("sasd", scaled_reward_sum=True)
 
 
 def test_a_critic_update_does_not_depend_on_another_rewards_returns():

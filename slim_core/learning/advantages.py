@@ -43,8 +43,11 @@ def batch_normalize(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return (x - x.mean()) / (x.std(unbiased=False) + eps)
 
 
-def combine_advantages(advantages: Sequence[torch.Tensor], weights: Sequence[float]) -> torch.Tensor:
-    """sum_i omega_i * nu(A_i): each critic's advantage normalized on its own, then weighted and summed."""
+def combine_advantages(advantages: Sequence[torch.Tensor], weights: Sequence[float], each: bool = True) -> torch.Tensor:
+    """sum_i omega_i * nu(A_i): each critic's advantage normalized on its own, then weighted and summed
+    (the paper's); with ``each`` False nu(sum_i omega_i * A_i), the sum normalized once."""
     if len(advantages) != len(weights):
         raise ValueError("one weight per advantage")
+    if not each:
+        return batch_normalize(sum(w * a for a, w in zip(advantages, weights)))
     return sum(w * batch_normalize(a) for a, w in zip(advantages, weights))

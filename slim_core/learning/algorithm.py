@@ -81,9 +81,9 @@ class MultiCriticPPO:
         terms = config.reward_terms
         self.phi = StatePhi.for_config(config) if "discovery" in terms else None
         self.discriminator = VmfDiscriminator(skill_input, config.phi_hidden) if "diayn" in terms else None
-        # Running std of each term that some critic sums after normalization (slim_nr only).
+        # Running std of each term that some critic sums after normalization (slim_nr, scaled_reward_sum).
         self.reward_scales = nn.ModuleDict(
-            {term: RunningNorm(1, clip=torch.inf) for spec in config.critics if spec.normalize_rewards for term in spec.rewards}
+            {term: RunningNorm(1, clip=torch.inf) for spec in config.critics if config.scales_rewards(spec) for term in spec.rewards}
         )
         # fused: Adam's arithmetic in one kernel per parameter, a third of foreach's time on CPU (measured).
         self.actor_optimizer = torch.optim.Adam(self.actor.parameters(), lr=config.learning_rate, fused=True)
@@ -166,13 +166,14 @@ class MultiCriticPPO:
 
     @torch.no_grad()
     def critic_rewards(self, rewards: dict[str, torch.Tensor]) -> dict[str, tuple[torch.Tensor, float]]:
-        """Each critic's reward, the sum of its terms (each scaled to unit running std for slim_nr),
+        """Each critic's reward, the sum of its terms (each scaled to unit running std for slim_nr and
+        ``scaled_reward_sum``),
         and the value of a terminated episode's successor in the same units."""
         for term, scale in self.reward_scales.items():
             scale.update(rewards[term])
         out = {}
         for spec in self.config.critics:
-            scales = [float(self.reward_scales[t].std) if spec.normalize_rewards else 1.0 for t in spec.rewards]
+            scales = [float(self.reward_scales[t].std) if self.config.scales_rewards(spec) else 1.0 for t in spec.rewards]
             reward = torch.stack([rewards[t] / scale for t, scale in zip(spec.rewards, scales)]).sum(0)
             terminal = sum(terminal_value(t, self.config.gamma) / scale for t, scale in zip(spec.rewards, scales))
             out[spec.name] = (reward, terminal)
@@ -197,14 +198,16 @@ class MultiCriticPPO:
         return advantages, returns, stats
 
     def combined_advantage(self, advantages: dict[str, torch.Tensor], rollout: Rollout) -> torch.Tensor:
-        """Lines 9-11: sum_i omega_i nu(A_i). SASD instead weights the safety advantage by its
-        Lagrange multiplier lambda (dual ascent on mean cost - cost_limit) and divides by 1 + lambda."""
+        """Lines 9-11: sum_i omega_i nu(A_i) (``scaled_reward_sum``: nu(sum_i omega_i A_i)). SASD instead
+        weights the safety advantage by its Lagrange multiplier lambda (dual ascent on mean cost -
+        cost_limit) and divides by 1 + lambda."""
         weights = dict(zip(self.config.critic_names, self.config.weights))
         if self.config.safety_lagrangian:
             cost = float(rollout.training_unsafe.mean())
             self.lagrange_multiplier = (self.lagrange_multiplier + self.config.lagrange_lr * (cost - self.config.cost_limit)).clamp(min=0.0)
             weights["safety"] = float(self.lagrange_multiplier)
-        combined = combine_advantages(list(advantages.values()), [weights[name] for name in advantages])
+        combined = combine_advantages(list(advantages.values()), [weights[name] for name in advantages],
+                                      each=not self.config.scaled_reward_sum)
         if self.config.safety_lagrangian:
             combined = combined / (1.0 + float(self.lagrange_multiplier))
         return combined

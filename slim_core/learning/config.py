@@ -52,6 +52,10 @@ class TrainConfig:
     """one fully separate critic network per entry; advantages are batch-normalized then summed"""
     advantage_weights: tuple[float, ...] = ()
     """omega_i per critic; empty = all 1 (the paper)"""
+    scaled_reward_sum: bool = False
+    """slim_nr's weighting with separate critics: every critic's reward terms scaled to unit running
+    std (as ``normalize_rewards``) and the weighted sum of the raw advantages normalized once, instead
+    of each advantage normalized on its own (the paper's). An ablation between slim and slim_nr"""
     safety_lagrangian: bool = False
     """SASD: weight the safety advantage by a Lagrange multiplier adapted to keep cost <= cost_limit"""
     cost_limit: float = 0.05
@@ -179,6 +183,8 @@ class TrainConfig:
             raise ValueError(f"{', '.join(not_positive)} must be positive")
         if not 0.0 <= self.skill_kappa < math.inf:
             raise ValueError(f"skill_kappa must be finite and >= 0, got {self.skill_kappa!r}")
+        if self.safety_lagrangian and self.scaled_reward_sum:
+            raise ValueError("safety_lagrangian weights a normalized safety advantage: not with scaled_reward_sum")
         if self.safety_lagrangian and self.advantage_weights and self.weights[self.critic_names.index("safety")] != 1.0:
             raise ValueError("with safety_lagrangian the safety advantage's weight is the Lagrange multiplier: leave its advantage_weights entry 1")
         batch = self.n_envs * self.rollout_steps
@@ -198,6 +204,10 @@ class TrainConfig:
     @property
     def weights(self) -> tuple[float, ...]:
         return self.advantage_weights or (1.0,) * len(self.critics)
+
+    def scales_rewards(self, spec: CriticSpec) -> bool:
+        """Whether this critic's reward terms are divided by their running std before it sums them."""
+        return spec.normalize_rewards or self.scaled_reward_sum
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)
