@@ -150,21 +150,25 @@ class RosGraph:
         rclpy.shutdown(context=self.context)
 
 
-def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
-    """Create the given slim nodes (name -> parameter overrides) and a probe in one executor."""
-    from slim_ros.composed import NODE_CLASSES
-
+def create_node(context, name: str, params: dict[str, object]) -> Node:
+    """One slim node by its name (``slim_ros.composed.NODE_CLASSES``), with parameter overrides."""
     import importlib
 
+    from slim_ros.composed import NODE_CLASSES
+
+    module, cls = NODE_CLASSES[name]
+    return getattr(importlib.import_module(module), cls)(context=context, parameter_overrides=overrides(params))
+
+
+def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
+    """Create the given slim nodes (name -> parameter overrides) and a probe in one executor."""
     context = rclpy.Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     nodes = {}
     try:
         for name, params in node_params.items():
-            module, cls = NODE_CLASSES[name]
-            node_class = getattr(importlib.import_module(module), cls)
-            nodes[name] = node_class(context=context, parameter_overrides=overrides(params))
+            nodes[name] = create_node(context, name, params)
             executor.add_node(nodes[name])
     except Exception:
         for node in nodes.values():
@@ -177,13 +181,8 @@ def start_graph(node_params: dict[str, dict[str, object]]) -> RosGraph:
 
 
 def add_node(graph: RosGraph, name: str, params: dict[str, object]) -> Node:
-    """Create one more slim node (``start_graph``'s way) in a running graph."""
-    import importlib
-
-    from slim_ros.composed import NODE_CLASSES
-
-    module, cls = NODE_CLASSES[name]
-    node = getattr(importlib.import_module(module), cls)(context=graph.context, parameter_overrides=overrides(params))
+    """One more slim node in a running graph."""
+    node = create_node(graph.context, name, params)
     graph.nodes[name] = node
     graph.executor.add_node(node)
     return node

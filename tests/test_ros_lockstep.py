@@ -1,7 +1,8 @@
 """Deterministic lockstep with real rclpy: panda_sim waits for the answer to its state, and a
 five-point Path sent through `slim ros send` (by `slim ros follow`) is followed step for step as
 `slim eval trajectories --safety-monitor` follows it on the same seed and policy; so is an
-arrangement of three cubes, across the handovers from one cube to the next."""
+arrangement of three cubes, across the handovers from one cube to the next. A graph that loses
+the first message one of its nodes should answer heals and follows the same states."""
 
 from __future__ import annotations
 
@@ -266,22 +267,18 @@ def test_a_lockstep_node_is_ready_only_once_what_it_answers_and_who_hears_it_are
     waits a republish interval for it (before verdicts were repeated: for ever): each lockstep node
     says ready only once its inputs have publishers and its output a subscriber (a lockstep follow
     once stalled at its first state: hrl_controller had said ready on its output alone)."""
-    import importlib
     import time
 
     import rclpy
 
     from slim_core.runtime.topics import LINKS
-    from slim_ros.composed import NODE_CLASSES
     from slim_ros.plumbing import qos
     from slim_ros.recorder import message_class
-    from ros_support import overrides, private_rclpy
+    from ros_support import create_node, private_rclpy
 
-    module, cls = NODE_CLASSES[node]
     kind = lambda topic: message_class(LINKS[topic].topic.msgtype)  # noqa: E731
     with private_rclpy() as (context, executor, nodes):
-        subject = getattr(importlib.import_module(module), cls)(
-            context=context, parameter_overrides=overrides({"lockstep": True, "policy_path": str(POLICY)}))
+        subject = create_node(context, node, {"lockstep": True, "policy_path": str(POLICY)})
         peer = rclpy.create_node("lockstep_peer", context=context)
         nodes += [peer, subject]
         executor.add_node(subject)
