@@ -167,8 +167,7 @@ class MultiCriticPPO:
     @torch.no_grad()
     def critic_rewards(self, rewards: dict[str, torch.Tensor]) -> dict[str, tuple[torch.Tensor, float]]:
         """Each critic's reward, the sum of its terms (each scaled to unit running std for slim_nr and
-        ``scaled_reward_sum``),
-        and the value of a terminated episode's successor in the same units."""
+        ``scaled_reward_sum``), and the value of a terminated episode's successor in the same units."""
         for term, scale in self.reward_scales.items():
             scale.update(rewards[term])
         out = {}
