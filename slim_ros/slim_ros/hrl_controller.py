@@ -73,8 +73,8 @@ class HrlControllerNode(Node):
         torch.set_num_threads(declare("torch_threads", 1, "CPU threads for the selector",
                                       integer_range=[IntegerRange(from_value=1, to_value=64)]))
         self.stats_path = declare("stats_path", "", "write goal-to-skill latencies (ms percentiles) as JSON here on shutdown")
-        lockstep = declare("lockstep", False, "answer each observation only after the planner's verdict on it and the goals "
-                           "it counts (deterministic; needs waypoint_planner, panda_sim's lockstep and use_sim_time)")
+        lockstep = declare("lockstep", False, "answer each observation only after the planner's verdict on it, taking goals "
+                           "from the verdicts (deterministic; needs waypoint_planner, panda_sim's lockstep and use_sim_time)")
         self.turns = Turns() if lockstep else None
         self.skills_published = 0  # counted on the status: in lockstep the executor waits for as many
         self.rules = GoalRules(frames=frames, stamp=StampPolicy(max_age_s=max_age_s, max_future_s=0.5))

@@ -57,8 +57,8 @@ class SkillExecutorNode(Node):
                                 integer_range=[IntegerRange(from_value=1, to_value=64)])
         self.frame_id = declare("frame_id", WORLD_FRAME, "frame_id of the published commands")
         self.stats_path = declare("stats_path", "", "write policy inference times (ms percentiles) as JSON here on shutdown")
-        lockstep = declare("lockstep", False, "answer each observation only after hrl_controller's verdict on it and the "
-                           "skills it counts (deterministic; needs panda_sim's lockstep and use_sim_time)")
+        lockstep = declare("lockstep", False, "answer each observation only after hrl_controller's verdict on it, taking "
+                           "skills from the verdicts (deterministic; needs panda_sim's lockstep and use_sim_time)")
         act_ahead = declare("act_ahead", True, "compute the next command while the robot steps, from the command the "
                             "monitor sent; sent at once when the state comes as predicted (off in lockstep: every "
                             "command is computed on its own observation there)")
