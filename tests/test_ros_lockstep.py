@@ -257,6 +257,22 @@ def test_a_lockstep_monitor_answers_a_repeated_request_with_the_same_command_jud
         graph.shutdown()
 
 
+def test_a_goal_sent_to_a_lockstep_controller_is_refused_with_the_reason():
+    """In lockstep the controller takes goals from the planner's verdicts only: `slim ros send goal`
+    finds no controller on /slim/goal and says why (a lockstep controller once counted a user's goal
+    as the planner's, and the counts went wrong)."""
+    from slim_core.runtime.graph import node_environment
+
+    graph = start_graph({"hrl_controller": {"lockstep": True, "use_sim_time": True, "policy_path": str(POLICY)}})
+    try:
+        sent = subprocess.run([sys.executable, "-m", "slim_core.cli", "ros", "send", "goal", "0.5", "0.0", "0.025"],
+                              env=node_environment(), capture_output=True, text=True, timeout=60)
+        assert sent.returncode != 0
+        assert "hrl_controller subscribed to /slim/goal (a lockstep graph takes them from waypoint_planner's plans only)" in sent.stderr
+    finally:
+        graph.shutdown()
+
+
 @pytest.mark.parametrize("node, listens, first, last", [
     ("hrl_controller", "/slim/skill", ("/slim/observation",), "/slim/planner_status"),
     ("skill_executor", "/slim/arm_command_request", ("/slim/observation",), "/slim/controller_status"),
