@@ -63,8 +63,8 @@ def send(command: str, values: list[str]) -> str:
             return any(info.node_name == consumer for info in listed) and publisher.get_subscription_count() >= len(listed)
 
         # In lockstep the controller and the executor take goals and skills from their upstream's verdicts only.
-        lockstep = " (a lockstep graph takes them from waypoint_planner's plans only)" if out.topic in (rec.GOAL, rec.SKILL) else ""
-        _spin_until(node, matched, f"{consumer} subscribed to {out.topic}{lockstep}")
+        hint = " (a lockstep graph takes them from waypoint_planner's plans only)" if out.topic in (rec.GOAL, rec.SKILL) else ""
+        _spin_until(node, matched, f"{consumer} subscribed to {out.topic}{hint}")
         message = out.build(node.get_clock().now().nanoseconds, cube[-1] if cube else None)
         publisher.publish(to_msg(_message_class(out.msgtype), message))
         publisher.wait_for_all_acked(Duration(seconds=WAIT_S))
